@@ -1,0 +1,1 @@
+"""LunarNav onboard library: crater-based absolute localization (numpy, scipy, pyarrow, opencv only)."""

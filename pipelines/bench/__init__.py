@@ -1,0 +1,1 @@
+"""Benchmarks: each module prints a table and writes JSON under build/bench/ (``make bench-*``)."""

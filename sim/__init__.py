@@ -1,0 +1,1 @@
+"""LunarNav synthetic Moon: cratered terrain, Hapke-shaded imagery, rover lidar and stereo."""
