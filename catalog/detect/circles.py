@@ -1,0 +1,52 @@
+"""Circle geometry shared by the detectors and fusion: circle IoU and IoU-based grouping (NMS).
+
+Circles are ``(n, 3)`` arrays of ``col, row, diameter`` in one pixel frame.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def circle_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Intersection over union of circle areas, element-wise over broadcast ``(..., 3)`` arrays."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    r1, r2 = a[..., 2] / 2.0, b[..., 2] / 2.0
+    d = np.hypot(a[..., 0] - b[..., 0], a[..., 1] - b[..., 1])
+    small, large = np.minimum(r1, r2), np.maximum(r1, r2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos1 = np.clip((d ** 2 + r1 ** 2 - r2 ** 2) / (2.0 * d * r1), -1.0, 1.0)
+        cos2 = np.clip((d ** 2 + r2 ** 2 - r1 ** 2) / (2.0 * d * r2), -1.0, 1.0)
+        lens = (r1 ** 2 * np.arccos(cos1) + r2 ** 2 * np.arccos(cos2)
+                - 0.5 * np.sqrt(np.clip((-d + r1 + r2) * (d + r1 - r2) * (d - r1 + r2) * (d + r1 + r2), 0.0, None)))
+    inter = np.where(d >= r1 + r2, 0.0, np.where(d <= large - small, np.pi * small ** 2, lens))
+    return inter / (np.pi * (r1 ** 2 + r2 ** 2) - inter)
+
+
+def nms_groups(circles: np.ndarray, scores: np.ndarray, iou_threshold: float) -> list[np.ndarray]:
+    """Greedy non-maximum suppression by circle IoU, highest score first.
+
+    Returns one index array per kept circle: the kept index first, then the indices it suppressed
+    (IoU >= ``iou_threshold`` with it and not already taken), so callers can merge provenance.
+    """
+    circles = np.asarray(circles, float).reshape(-1, 3)
+    if not 0.0 < iou_threshold <= 1.0:
+        raise ValueError(f"iou_threshold: expected a value in (0, 1], got {iou_threshold}")
+    if circles.shape[0] == 0:
+        return []
+    tree = cKDTree(circles[:, :2])
+    taken = np.zeros(circles.shape[0], dtype=bool)
+    groups = []
+    # IoU >= t needs a radius ratio >= sqrt(t) and a centre distance below the larger radius
+    reach = circles[:, 2] / 2.0 / np.sqrt(iou_threshold)
+    neighbours = tree.query_ball_point(circles[:, :2], reach + 1e-9)
+    for i in np.argsort(-np.asarray(scores, float), kind="stable"):
+        if taken[i]:
+            continue
+        near = np.asarray(neighbours[i], dtype=int)
+        near = near[~taken[near] & (near != i)]
+        members = near[circle_iou(circles[i], circles[near]) >= iou_threshold] if near.size else near
+        taken[i] = True
+        taken[members] = True
+        groups.append(np.concatenate([[i], members]).astype(int))
+    return groups

@@ -1,0 +1,171 @@
+"""Multi-scale crater detection with the trained network: pyramid, tiled inference, NMS, calibration."""
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+from catalog.detect.cnn.calibration import Calibration
+from catalog.detect.cnn.model import CraterNet, ModelConfig
+from catalog.detect.cnn.postprocess import circle_nms, decode_peaks
+from catalog.detect.cnn.preprocess import downsample, level_to_input_px, normalize
+
+log = logging.getLogger(__name__)
+
+COLUMNS = ("image_col_px", "image_row_px", "image_diameter_px", "confidence")
+_ALIGN = 16  # network input sides must be multiples of this
+
+
+@dataclass(frozen=True)
+class InferenceConfig:
+    """Pyramid and post-processing settings (stored in the model's ``config.json``).
+
+    levels: pyramid levels, each a 2x box-downsample of the last (4: factors 1, 2, 4, 8, so craters up
+        to ~380 px are seen at <= 48 px).
+    min_diameter_px: smallest crater reported, input pixels (6).
+    coarse_d_min_px: on levels after the first, only craters >= this many level pixels are kept (24);
+        smaller ones are better seen on the finer level.
+    level_d_max_px: on every level, only craters <= this many level pixels are kept (48).
+    min_score: raw heatmap probability below which peaks are dropped before calibration (0.03).
+    min_confidence: calibrated confidence below which detections are dropped (0.5).
+    nms_iou: circle-IoU above which the lower-confidence detection is suppressed (0.4).
+    tile_px, margin_px: tiled inference on each level: core tile side and context margin, level pixels
+        (1024, 96; multiples of 16).
+    """
+
+    levels: int = 4
+    min_diameter_px: float = 6.0
+    coarse_d_min_px: float = 24.0
+    level_d_max_px: float = 48.0
+    min_score: float = 0.03
+    min_confidence: float = 0.5
+    nms_iou: float = 0.4
+    tile_px: int = 1024
+    margin_px: int = 96
+
+
+def _fuse_batchnorm(module: torch.nn.Module) -> None:
+    """Fold every ``Conv2d`` -> ``BatchNorm2d`` pair of Sequential children into the convolution."""
+    for child in module.children():
+        if isinstance(child, torch.nn.Sequential):
+            for i in range(len(child) - 1):
+                if isinstance(child[i], torch.nn.Conv2d) and isinstance(child[i + 1], torch.nn.BatchNorm2d):
+                    child[i] = fuse_conv_bn_eval(child[i], child[i + 1])
+                    child[i + 1] = torch.nn.Identity()
+        _fuse_batchnorm(child)
+
+
+def _pad_to(image: np.ndarray, multiple: int) -> np.ndarray:
+    h, w = image.shape
+    return np.pad(image, ((0, -h % multiple), (0, -w % multiple)), mode="reflect" if min(h, w) > 1 else "edge")
+
+
+def load_bundle(weights: str | Path) -> tuple[dict, dict]:
+    """State dict and ``config.json`` of a weights file; FileNotFoundError says how to make them."""
+    weights = Path(weights)
+    config_path = weights.with_name("config.json")
+    for path in (weights, config_path):
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: crater CNN weights not found; run `make train` to create them")
+    state = torch.load(weights, map_location="cpu", weights_only=True)
+    return state, json.loads(config_path.read_text(encoding="utf-8"))
+
+
+class CnnDetector:
+    """The trained crater network wrapped for whole images of any size (see :meth:`detect`)."""
+
+    def __init__(self, weights: str | Path, device: str = "cpu", threads: int | None = None,
+                 config: InferenceConfig | None = None) -> None:
+        state, bundle = load_bundle(weights)
+        if threads is not None:
+            if threads < 1:
+                raise ValueError(f"threads: must be >= 1, got {threads}")
+            torch.set_num_threads(threads)
+        self.device = torch.device(device)
+        self.model_config = ModelConfig.from_dict(bundle["model"])
+        known = {f.name for f in fields(InferenceConfig)}
+        self.config = config or InferenceConfig(**{k: v for k, v in bundle.get("inference", {}).items() if k in known})
+        self.calibration = Calibration(**bundle.get("calibration", {}))
+        net = CraterNet(self.model_config)
+        net.load_state_dict(state)
+        net.eval()
+        _fuse_batchnorm(net)
+        self.net = net.to(self.device, memory_format=torch.channels_last)
+
+    @torch.inference_mode()
+    def _forward(self, image: np.ndarray) -> torch.Tensor:
+        x = torch.from_numpy(_pad_to(image, _ALIGN))[None, None].to(self.device, memory_format=torch.channels_last)
+        return self.net(x)[0].float().cpu()
+
+    def _detect_level(self, level: np.ndarray) -> np.ndarray:
+        """Raw circles (k, 4) on one normalised pyramid level, tiled so memory stays bounded."""
+        cfg, stride = self.config, self.model_config.stride
+        h, w = level.shape
+        found = []
+        for y0 in range(0, h, cfg.tile_px):
+            for x0 in range(0, w, cfg.tile_px):
+                ya, xa = max(0, y0 - cfg.margin_px), max(0, x0 - cfg.margin_px)
+                yb, xb = min(h, y0 + cfg.tile_px + cfg.margin_px), min(w, x0 + cfg.tile_px + cfg.margin_px)
+                peaks = decode_peaks(self._forward(level[ya:yb, xa:xb]), stride, cfg.min_score)
+                peaks[:, 0] += xa
+                peaks[:, 1] += ya
+                core = ((peaks[:, 0] >= x0 - 0.5) & (peaks[:, 0] < x0 + cfg.tile_px - 0.5)
+                        & (peaks[:, 1] >= y0 - 0.5) & (peaks[:, 1] < y0 + cfg.tile_px - 0.5))
+                found.append(peaks[core])
+        return np.concatenate(found) if found else np.zeros((0, 4))
+
+    def detect(self, image: np.ndarray, resolution_m: float) -> pd.DataFrame:
+        """Craters in a single-band ``image`` (uint8/uint16/float, any size; NaN = no data).
+
+        ``resolution_m`` (m/px) is checked but does not rescale anything: the network works in pixels
+        and was trained over 0.25-2 m/px. Returns a DataFrame with ``image_col_px, image_row_px``
+        (centre, pixel-index frame of ``image``: pixel i spans [i - 0.5, i + 0.5]), ``image_diameter_px``
+        and ``confidence`` (calibrated probability of a true crater), sorted by confidence.
+        """
+        if not (np.isfinite(resolution_m) and resolution_m > 0):
+            raise ValueError(f"resolution_m: must be a positive number of metres per pixel, got {resolution_m}")
+        raw = np.asarray(image)
+        if raw.ndim != 2 or raw.size == 0 or not (np.issubdtype(raw.dtype, np.number) or raw.dtype == bool):
+            raise ValueError(f"image: expected a non-empty 2-D numeric array, got shape {raw.shape} {raw.dtype}")
+        raw = raw.astype(np.float32)
+        valid = np.isfinite(raw)
+        if not valid.any():
+            return pd.DataFrame({c: np.zeros(0) for c in COLUMNS})
+        if not valid.all():
+            raw = np.where(valid, raw, np.float32(np.median(raw[valid])))
+        cfg = self.config
+        circles = []
+        level = raw
+        for k in range(cfg.levels):
+            factor = 2 ** k
+            if k:
+                h, w = level.shape
+                level = downsample(level[: h // 2 * 2, : w // 2 * 2], 2)
+                if min(level.shape) < _ALIGN:
+                    break
+            peaks = self._detect_level(normalize(level))
+            d_min = cfg.min_diameter_px / factor if k == 0 else cfg.coarse_d_min_px
+            peaks = peaks[(peaks[:, 2] >= d_min) & (peaks[:, 2] <= cfg.level_d_max_px)]
+            peaks[:, :2] = level_to_input_px(peaks[:, :2], factor)
+            peaks[:, 2] *= factor
+            circles.append(peaks)
+            log.debug("level %d (x%d): %d candidates", k, factor, len(peaks))
+        circles = np.concatenate(circles).reshape(-1, 4)
+        h, w = raw.shape  # drop peaks that the alignment padding put outside the image
+        circles = circles[(circles[:, 0] >= -0.5) & (circles[:, 0] < w - 0.5)
+                          & (circles[:, 1] >= -0.5) & (circles[:, 1] < h - 0.5)]
+        circles[:, 3] = self.calibration.apply(circles[:, 3], circles[:, 2])
+        circles = circles[circles[:, 3] >= cfg.min_confidence]
+        circles = circles[circle_nms(circles, cfg.nms_iou)]
+        return pd.DataFrame(circles, columns=list(COLUMNS))
+
+
+def bundle_config(model: ModelConfig, inference: InferenceConfig, calibration: Calibration, extra: dict) -> dict:
+    """The ``config.json`` content that :func:`load_bundle` reads (``extra`` adds provenance keys)."""
+    return {"model": model.to_dict(), "inference": asdict(inference), "calibration": calibration.to_dict(), **extra}

@@ -1,0 +1,87 @@
+"""Synthetic training images from ``sim``: random sun, resolution and sensor per seed, cached as .npz.
+
+Each seed draws a terrain, renders it NAC-like and converts the crater truth to image pixels. Craters
+with ``degradation >= SynthConfig.visible_degradation`` are too subdued to be counted by a human (or
+by the real labels we adapt to) and become "don't care" discs instead of positives.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from catalog.atomic import atomic_path
+from catalog.detect.cnn.sources import Source
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """Ranges the per-seed rendering parameters are drawn from (uniform unless noted).
+
+    image_px: side of each image, pixels (512).
+    res_m_range: image resolution, m/px, log-uniform (0.3, 1.2); the terrain is drawn at half of it.
+    incidence_deg_range: sun incidence from the zenith, degrees (20, 85); azimuth is uniform 0-360.
+    full_well_range: sensor electrons at full scale, log-uniform (1500, 20000): the shot-noise level.
+    psf_sigma_range: sensor PSF sigma, pixels (0.4, 1.1).
+    visible_degradation: craters at or above this degradation are ignored, not positives (0.8).
+    """
+
+    image_px: int = 512
+    res_m_range: tuple[float, float] = (0.3, 1.2)
+    incidence_deg_range: tuple[float, float] = (20.0, 85.0)
+    full_well_range: tuple[float, float] = (1500.0, 20000.0)
+    psf_sigma_range: tuple[float, float] = (0.4, 1.1)
+    visible_degradation: float = 0.8
+
+    def key(self) -> str:
+        """Short hash of the configuration, naming its cache files."""
+        return hashlib.sha1(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:10]
+
+
+def render_sample(seed: int, config: SynthConfig = SynthConfig()) -> Source:
+    """One synthetic :class:`Source` (uint8 NAC-like image scaled to [0, 1]) for ``seed``."""
+    from sim.orbital import SensorNoise, orbital_image
+    from sim.terrain import TerrainConfig, make_terrain
+
+    rng = np.random.default_rng(seed)
+    res = float(np.exp(rng.uniform(*np.log(config.res_m_range))))
+    azimuth, incidence = float(rng.uniform(0.0, 360.0)), float(rng.uniform(*config.incidence_deg_range))
+    noise = SensorNoise(full_well_e=float(np.exp(rng.uniform(*np.log(config.full_well_range)))))
+    psf = float(rng.uniform(*config.psf_sigma_range))
+    terrain = make_terrain(TerrainConfig(size_m=config.image_px * res, res_m=res / 2.0), seed=seed)
+    image, transform = orbital_image(terrain, res, azimuth, incidence, seed=seed, psf_sigma_px=psf, noise=noise)
+    truth = terrain.craters
+    col = (truth["x_m"].to_numpy() - transform.c) / transform.a - 0.5
+    row = (truth["y_m"].to_numpy() - transform.f) / transform.e - 0.5
+    circles = np.column_stack([col, row, truth["diameter_m"].to_numpy() / transform.a]).astype(np.float32)
+    visible = truth["degradation"].to_numpy() < config.visible_degradation
+    return Source(name=f"sim_{seed}", image=image.astype(np.float32) / 255.0, craters=circles[visible],
+                  kind="sim", ignored=circles[~visible])
+
+
+def load_synthetic(seeds: range | list[int], cache_dir: str | Path, config: SynthConfig = SynthConfig()) -> list[Source]:
+    """Synthetic sources for ``seeds``, rendered once and cached under ``cache_dir`` (atomic .npz files)."""
+    cache_dir = Path(cache_dir)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    out = []
+    for seed in tqdm(list(seeds), desc="synthetic images", unit="img", leave=False):
+        path = cache_dir / f"sim_{config.key()}_{seed}.npz"
+        if path.is_file():
+            with np.load(path) as f:
+                out.append(Source(name=f"sim_{seed}", image=f["image"], craters=f["craters"], kind="sim",
+                                  ignored=f["ignored"]))
+            continue
+        source = render_sample(seed, config)
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, image=source.image, craters=source.craters, ignored=source.ignored)
+        out.append(source)
+    log.info("%d synthetic images (%s)", len(out), cache_dir)
+    return out

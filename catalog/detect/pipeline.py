@@ -1,0 +1,205 @@
+"""``detect_craters``: every detector on one raster, fused, measured, in pixel and map coordinates.
+
+Inputs share one pixel grid (row 0 = north). Map coordinates come from ``transform`` and ``crs``
+(metres of the CRS) or, for plain rasters, from the pixel grid (``x_m = (col + 0.5) * res``,
+``y_m = -(row + 0.5) * res``). Diameters are ground metres along a column (true scale even on
+equirectangular grids, whose rows are handled as anisotropic pixels).
+"""
+from __future__ import annotations
+
+import functools
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from affine import Affine
+from pyproj import CRS
+
+from catalog.detect.classical_dem import DemDetectorConfig, detect_dem_craters
+from catalog.detect.classical_image import ImageDetectorConfig, detect_image_craters
+from catalog.detect.fusion import FusionConfig, fuse
+from catalog.detect.grid import MIN_X_SCALE, PixelGrid
+from catalog.detect.measure import MeasureConfig, dtm_depths, shadow_depths
+from catalog.detect.scale_space import pyramid
+
+LOG = logging.getLogger(__name__)
+
+METHODS = ("fused", "cnn", "classical")
+OUTPUT_COLUMNS = ["image_col_px", "image_row_px", "image_diameter_px", "x_m", "y_m", "diameter_m", "depth_m",
+                  "sigma_xy_m", "sigma_diameter_m", "sigma_depth_m", "confidence", "detector"]
+LONLAT_COLUMNS = ["lon_deg", "lat_deg"]
+
+
+@dataclass(frozen=True)
+class DetectConfig:
+    """Configuration of the whole detection.
+
+    dem / image / fusion / measure: the stages' settings.
+    cnn_weights: CNN weights file; None = ``catalog.detect.cnn.DEFAULT_WEIGHTS``.
+    min_confidence: detections below this fused confidence are dropped (0.0: keep all).
+    default_sigma_xy / default_sigma_diameter: sigmas, as fractions of the diameter, for detectors
+        that give none (the CNN): 0.05 and 0.08 (its typical errors on NAC validation tiles).
+    min_sigma_px: floor of the position and diameter sigmas, pixels (0.3).
+    wrap_pad_fraction: global (360-degree) grids are padded by this fraction of their width on
+        each side, so craters crossing the date line are whole (0.125).
+    """
+
+    dem: DemDetectorConfig = field(default_factory=DemDetectorConfig)
+    image: ImageDetectorConfig = field(default_factory=ImageDetectorConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    measure: MeasureConfig = field(default_factory=MeasureConfig)
+    cnn_weights: Path | None = None
+    min_confidence: float = 0.0
+    default_sigma_xy: float = 0.05
+    default_sigma_diameter: float = 0.08
+    min_sigma_px: float = 0.3
+    wrap_pad_fraction: float = 0.125
+
+
+@functools.lru_cache(maxsize=2)
+def _cnn_detector(weights: Path | None):  # noqa: ANN202 - the class is imported lazily
+    from catalog.detect.cnn import DEFAULT_WEIGHTS, CnnDetector  # torch is heavy: import on first use
+    path = Path(weights) if weights is not None else DEFAULT_WEIGHTS
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: CNN weights not found (run `make train`)")
+    return CnnDetector(path)
+
+
+def _run_cnn(image: np.ndarray, resolution_m: float, config: DetectConfig, required: bool) -> pd.DataFrame | None:
+    """CNN detections, or None with a warning when the CNN is unavailable and not ``required``."""
+    try:
+        detector = _cnn_detector(config.cnn_weights)
+    except (ImportError, FileNotFoundError) as exc:
+        if required:
+            raise ValueError(f"method: 'cnn' is unavailable ({exc})") from None
+        LOG.warning("CNN detector unavailable (%s); using the classical detectors only", exc)
+        return None
+    return detector.detect(image, resolution_m)
+
+
+def _dem_height_px(dem: np.ndarray, grid: PixelGrid) -> tuple[np.ndarray, np.ndarray | None]:
+    """DEM in pixel-height units with unsearchable (polar) rows blanked, and the clipped x_scale."""
+    height = np.asarray(dem, np.float32) / np.float32(grid.resolution_m)
+    if grid.x_scale is None:
+        return height, None
+    height = height.copy()
+    height[~grid.searchable_rows()] = np.nan
+    return height, np.maximum(grid.x_scale, MIN_X_SCALE)
+
+
+def _detect_dem(dem: np.ndarray, grid: PixelGrid, config: DetectConfig) -> pd.DataFrame:
+    """DEM detector on the grid, with wrap-around padding for global grids."""
+    height, x_scale = _dem_height_px(dem, grid)
+    pad = int(round(config.wrap_pad_fraction * height.shape[1])) if grid.wraps else 0
+    if pad:
+        height = np.pad(height, ((0, 0), (pad, pad)), mode="wrap")
+    found = detect_dem_craters(height, config.dem, x_scale=x_scale, source="dem")
+    if pad:
+        found["image_col_px"] -= pad
+        inside = (found["image_col_px"] >= -0.5) & (found["image_col_px"] < grid.shape[1] - 0.5)
+        found = found[inside].reset_index(drop=True)
+    return found
+
+
+def _measure_depths(fused: pd.DataFrame, dem: np.ndarray | None, grid: PixelGrid, incidence: float | None,
+                    incidence_known: bool, config: DetectConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Depth and sigma (pixel units): from the DTM where one is given and fits, else from shadows."""
+    depth = np.full(len(fused), np.nan)
+    sigma = np.full(len(fused), np.nan)
+    if dem is not None and len(fused):
+        height, x_scale = _dem_height_px(dem, grid)
+        filled = np.where(np.isfinite(height), height, np.nanmedian(height)).astype(np.float32)
+        circles = fused[["image_col_px", "image_row_px", "image_diameter_px"]].to_numpy(float)
+        measured = dtm_depths(pyramid(filled, 12), circles, config.measure, x_scale=x_scale)
+        depth, sigma = measured.depth_px, measured.sigma_px
+    if incidence is not None and "shadow_length_px" in fused.columns and len(fused):
+        from_shadow = shadow_depths(fused["image_diameter_px"].to_numpy(float),
+                                    fused["shadow_length_px"].to_numpy(float), incidence, incidence_known,
+                                    config.measure)
+        use = ~np.isfinite(depth) & np.isfinite(from_shadow.depth_px)
+        depth[use], sigma[use] = from_shadow.depth_px[use], from_shadow.sigma_px[use]
+    return depth, sigma
+
+
+def _empty_output(with_lonlat: bool) -> pd.DataFrame:
+    columns = OUTPUT_COLUMNS + (LONLAT_COLUMNS if with_lonlat else [])
+    out = pd.DataFrame({c: pd.Series(dtype=float) for c in columns})
+    out["detector"] = out["detector"].astype(object)
+    return out
+
+
+def _check_inputs(image: np.ndarray | None, dem: np.ndarray | None, method: str) -> tuple[int, int]:
+    if method not in METHODS:
+        raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+    if image is None and dem is None:
+        raise ValueError("image: give an image, a DEM or both")
+    if method == "cnn" and image is None:
+        raise ValueError("method: 'cnn' needs an image")
+    shapes = {name: np.shape(a) for name, a in (("image", image), ("dem", dem)) if a is not None}
+    for name, shape in shapes.items():
+        if len(shape) != 2 or min(shape) < 16:
+            raise ValueError(f"{name}: expected a 2-D raster of at least 16 x 16 pixels, got shape {shape}")
+    if len(set(shapes.values())) > 1:
+        raise ValueError(f"dem: shape {shapes['dem']} differs from the image's {shapes['image']}; resample it first")
+    return next(iter(shapes.values()))
+
+
+def detect_craters(image: np.ndarray | None = None, dem: np.ndarray | None = None,
+                   resolution_m: float | None = None, sun_azimuth_deg: float | None = None,
+                   sun_incidence_deg: float | None = None, method: str = "fused", transform: Affine | None = None,
+                   crs: CRS | str | None = None, config: DetectConfig = DetectConfig()) -> pd.DataFrame:
+    """Detect and measure craters on an orbital image and/or a DEM (heights in metres) on one grid.
+
+    ``resolution_m``: metres per pixel (required without ``transform``/``crs``; else checked against
+    them). Sun angles in degrees (azimuth clockwise from north towards the sun, incidence from the
+    zenith), estimated from the image when None. ``method``: "fused" (CNN + classical; classical
+    only, with a warning, when the CNN is unavailable), "cnn" or "classical". Returns
+    :data:`OUTPUT_COLUMNS` (+ ``lon_deg, lat_deg`` when ``crs`` is given), one row per crater,
+    sorted by decreasing confidence; ``depth_m`` is NaN where it could not be measured.
+    """
+    shape = _check_inputs(image, dem, method)
+    grid = PixelGrid.build(shape, resolution_m=resolution_m, transform=transform, crs=crs)
+    with_lonlat = grid.crs is not None
+    tables: dict[str, pd.DataFrame] = {}
+    incidence = sun_incidence_deg
+    if image is not None:
+        image = np.asarray(image)
+        if method in ("fused", "cnn"):
+            cnn = _run_cnn(image, grid.resolution_m, config, required=method == "cnn")
+            if cnn is not None:
+                tables["cnn"] = cnn
+        if method in ("fused", "classical"):
+            found = detect_image_craters(image, sun_azimuth_deg, sun_incidence_deg, config.image)
+            tables["shadow"] = found.craters
+            incidence = found.sun_incidence_deg
+    if dem is not None:
+        if not np.isfinite(dem).any():
+            raise ValueError("dem: no valid (finite) heights")
+        if method in ("fused", "classical"):
+            tables["dem"] = _detect_dem(dem, grid, config)
+    fused = fuse(tables, config.fusion)
+    if len(fused) == 0:
+        return _empty_output(with_lonlat)
+    fused = fused[fused["confidence"] >= config.min_confidence].reset_index(drop=True)
+    depth_px, sigma_depth_px = _measure_depths(fused, dem, grid, incidence, sun_incidence_deg is not None, config)
+    diameter_px = fused["image_diameter_px"].to_numpy(float)
+    floor = config.min_sigma_px
+    sigma_xy_px = fused.get("sigma_xy_px", pd.Series(np.nan, index=fused.index)).to_numpy(float)
+    sigma_d_px = fused.get("sigma_diameter_px", pd.Series(np.nan, index=fused.index)).to_numpy(float)
+    sigma_xy_px = np.maximum(np.where(np.isfinite(sigma_xy_px), sigma_xy_px, config.default_sigma_xy * diameter_px), floor)
+    sigma_d_px = np.maximum(np.where(np.isfinite(sigma_d_px), sigma_d_px, config.default_sigma_diameter * diameter_px),
+                            floor)
+    col, row = fused["image_col_px"].to_numpy(float), fused["image_row_px"].to_numpy(float)
+    x_m, y_m = grid.to_map(col, row)
+    res = grid.resolution_m
+    out = pd.DataFrame({
+        "image_col_px": col, "image_row_px": row, "image_diameter_px": diameter_px, "x_m": x_m, "y_m": y_m,
+        "diameter_m": diameter_px * res, "depth_m": depth_px * res, "sigma_xy_m": sigma_xy_px * res,
+        "sigma_diameter_m": sigma_d_px * res, "sigma_depth_m": sigma_depth_px * res,
+        "confidence": fused["confidence"].to_numpy(float), "detector": fused["detector"].astype(object).to_numpy(),
+    })
+    if with_lonlat:
+        out["lon_deg"], out["lat_deg"] = grid.to_lonlat(col, row)
+    return out.sort_values("confidence", ascending=False, kind="stable").reset_index(drop=True)

@@ -1,0 +1,204 @@
+"""Rim fitting on radial profiles of a height field.
+
+For each crater guess ``(col, row, D0)`` the height is sampled along ``n_rays`` rays on the
+pyramid level where the crater spans a few dozen pixels; the rim on each ray is the
+(sub-sample) maximum within ``[r_inner, r_outer] * D0/2``; a robust algebraic circle fit to the
+rim points gives the centre and diameter; depth is rim crest minus floor. Pixels may be
+anisotropic (``x_scale`` = pixel width / pixel height per row, for equirectangular DEMs); all
+outputs are in level-0 pixels along a column, so the diameter is metric x resolution.
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from catalog.detect.scale_space import pyramid
+
+_REMAP_ROWS = 32000
+
+
+@dataclass(frozen=True)
+class RimConfig:
+    """Radial-profile rim fit parameters.
+
+    n_rays / n_samples: rays per crater and samples per ray (32 / 40), sampled out to r_outer.
+    r_inner / r_outer: rim search window of the first fit, fraction of the guessed radius (0.5 / 1.6).
+    refine_inner / refine_outer: narrower window of the later fits, around the previous fit (0.75 / 1.3).
+    floor_radius: the floor is the radial profile's minimum within this fraction of the radius (0.3).
+    level_radius_px: the sampling pyramid level is the coarsest where the radius spans >= this (10).
+    min_valid_fraction: rays with an interior maximum needed to accept a fit (0.4).
+    max_shift: largest accepted centre shift and relative radius change versus the guess (0.5).
+    iterations: fits, each re-centred on the previous one (2).
+    """
+
+    n_rays: int = 32
+    n_samples: int = 40
+    r_inner: float = 0.5
+    r_outer: float = 1.6
+    refine_inner: float = 0.75
+    refine_outer: float = 1.3
+    floor_radius: float = 0.3
+    level_radius_px: float = 10.0
+    min_valid_fraction: float = 0.4
+    max_shift: float = 0.5
+    iterations: int = 2
+
+
+@dataclass(frozen=True)
+class RimFit:
+    """Per-crater fit results, arrays of shape (k,), level-0 pixels and height units.
+
+    ok: fit accepted. valid_fraction: share of rays with a rim maximum. residual_px: RMS rim
+    distance from the circle. rim_height / floor_height / depth: height units of the input.
+    """
+
+    col: np.ndarray
+    row: np.ndarray
+    diameter_px: np.ndarray
+    rim_height: np.ndarray
+    floor_height: np.ndarray
+    depth: np.ndarray
+    valid_fraction: np.ndarray
+    residual_px: np.ndarray
+    sigma_centre_px: np.ndarray
+    sigma_diameter_px: np.ndarray
+    sigma_depth: np.ndarray
+    ok: np.ndarray
+
+
+def _sample_profiles(levels: list[np.ndarray], circles: np.ndarray, config: RimConfig,
+                     x_scale: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Height profiles (k, n_rays, n_samples), the ray radii (k, n_samples) and pixel size (k,), level-0 px."""
+    k = circles.shape[0]
+    theta = np.linspace(0.0, 2.0 * np.pi, config.n_rays, endpoint=False)
+    frac = np.linspace(0.0, config.r_outer, config.n_samples)
+    radius = circles[:, 2] / 2.0
+    level = np.clip(np.floor(np.log2(np.maximum(radius, 1e-6) / config.level_radius_px)), 0, len(levels) - 1)
+    level = level.astype(int)
+    xs = np.ones(k) if x_scale is None else np.interp(circles[:, 1], np.arange(x_scale.size), x_scale)
+    profiles = np.full((k, config.n_rays, config.n_samples), np.nan, np.float32)
+    for lv in np.unique(level):
+        idx = np.flatnonzero(level == lv)
+        scale = 2.0 ** lv
+        rho = radius[idx, None, None] * frac[None, None, :]
+        cols = (circles[idx, 0, None, None] + rho * np.cos(theta)[None, :, None] / xs[idx, None, None]) / scale
+        rows = (circles[idx, 1, None, None] - rho * np.sin(theta)[None, :, None]) / scale
+        # cv2.remap maps must stay below 32767 rows: one row per ray, in chunks
+        map_x = cols.reshape(-1, config.n_samples).astype(np.float32)
+        map_y = rows.reshape(-1, config.n_samples).astype(np.float32)
+        sampled = np.concatenate([
+            cv2.remap(levels[lv], map_x[i:i + _REMAP_ROWS], map_y[i:i + _REMAP_ROWS], cv2.INTER_LINEAR,
+                      borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
+            for i in range(0, map_x.shape[0], _REMAP_ROWS)])
+        profiles[idx] = sampled.reshape(idx.size, config.n_rays, config.n_samples)
+    return _remove_tilt(profiles, theta), radius[:, None] * frac[None, :], 2.0 ** level
+
+
+def _remove_tilt(profiles: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """Subtract the regional slope (first angular harmonic at each radius) so rims are not biased uphill."""
+    c = np.cos(theta).astype(np.float32)[None, :, None]
+    s = np.sin(theta).astype(np.float32)[None, :, None]
+    with np.errstate(invalid="ignore"):
+        a = np.nanmean(profiles * c, axis=1, keepdims=True) * 2.0
+        b = np.nanmean(profiles * s, axis=1, keepdims=True) * 2.0
+        # one plane per crater: least-squares fit of the harmonic amplitudes against the sample index
+        index = np.arange(profiles.shape[2], dtype=np.float32)[None, None, :]
+        ga = np.nansum(a * index, axis=2, keepdims=True) / np.sum(index ** 2)
+        gb = np.nansum(b * index, axis=2, keepdims=True) / np.sum(index ** 2)
+    return profiles - (ga * c + gb * s) * index
+
+
+def _circle_fit(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Weighted algebraic (Kasa) circle fits, batched over the first axis: centre x, y and radius."""
+    a = np.stack([x, y, np.ones_like(x)], axis=-1) * w[..., None]
+    b = (x ** 2 + y ** 2) * w
+    ata = np.einsum("kni,knj->kij", a, a) + 1e-9 * np.eye(3)
+    atb = np.einsum("kni,kn->ki", a, b)
+    sol = np.linalg.solve(ata, atb[..., None])[..., 0]
+    cx, cy = sol[:, 0] / 2.0, sol[:, 1] / 2.0
+    return cx, cy, np.sqrt(np.clip(sol[:, 2] + cx ** 2 + cy ** 2, 0.0, None))
+
+
+def _fit_once(levels: list[np.ndarray], circles: np.ndarray, config: RimConfig,
+              x_scale: np.ndarray | None, window_frac: tuple[float, float]) -> RimFit:
+    """One rim fit around each circle, rim searched in ``window_frac`` x the guessed radius."""
+    with warnings.catch_warnings():  # rays entirely off the raster give all-NaN slices: handled below
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return _fit_once_unguarded(levels, circles, config, x_scale, window_frac)
+
+
+def _fit_once_unguarded(levels: list[np.ndarray], circles: np.ndarray, config: RimConfig,
+                        x_scale: np.ndarray | None, window_frac: tuple[float, float]) -> RimFit:
+    profiles, rho, pixel = _sample_profiles(levels, circles, config, x_scale)
+    radius0 = circles[:, 2] / 2.0
+    frac = rho / radius0[:, None]
+    window = (frac >= window_frac[0]) & (frac <= window_frac[1])
+    masked = np.where(window[:, None, :] & np.isfinite(profiles), profiles, -np.inf)
+    peak = np.argmax(masked, axis=2)
+    first, last = np.argmax(window, axis=1), window.shape[1] - 1 - np.argmax(window[:, ::-1], axis=1)
+    interior = (peak > first[:, None]) & (peak < last[:, None])
+    # parabolic sub-sample refinement of the maximum
+    ip = np.clip(peak, 1, config.n_samples - 2)
+    take = lambda off: np.take_along_axis(profiles, (ip + off)[..., None], axis=2)[..., 0]  # noqa: E731
+    left, mid, right = take(-1), take(0), take(1)
+    denom = left - 2.0 * mid + right
+    with np.errstate(invalid="ignore", divide="ignore"):
+        offset = np.where(denom < 0, 0.5 * (left - right) / denom, 0.0)
+    offset = np.clip(np.nan_to_num(offset), -0.5, 0.5)
+    step = rho[:, 1] - rho[:, 0]
+    rim_r = (ip + offset) * step[:, None]
+    valid = interior & np.isfinite(mid)
+    theta = np.linspace(0.0, 2.0 * np.pi, config.n_rays, endpoint=False)
+    x, y = rim_r * np.cos(theta), -rim_r * np.sin(theta)  # column / row offsets in ground pixels
+    w = valid.astype(float)
+    for _ in range(2):  # fit, drop outliers, refit
+        cx, cy, r = _circle_fit(x, y, w)
+        resid = np.hypot(x - cx[:, None], y - cy[:, None]) - r[:, None]
+        mad = np.nanmedian(np.where(valid, np.abs(resid), np.nan), axis=1) * 1.4826
+        w = (valid & (np.abs(resid) <= np.maximum(2.5 * mad, 0.1 * r)[:, None])).astype(float)
+    n_used = w.sum(axis=1)
+    residual = np.sqrt((w * resid ** 2).sum(axis=1) / np.maximum(n_used, 1.0))
+    rim_heights = np.where(w > 0, mid, np.nan)
+    with np.errstate(all="ignore"):
+        rim_height = np.nanmedian(rim_heights, axis=1)
+        # floor: lowest point of the ray-averaged (radial) profile within floor_radius
+        radial = np.nanmean(profiles, axis=1)
+        floor_height = np.nanmin(np.where(frac <= config.floor_radius, radial, np.nan), axis=1)
+        rim_spread = np.nanstd(rim_heights, axis=1)
+    depth = rim_height - floor_height
+    quant = step * pixel / np.sqrt(12.0)
+    sigma_r = np.hypot(residual, quant)
+    xs = 1.0 if x_scale is None else np.interp(circles[:, 1], np.arange(x_scale.size), x_scale)
+    valid_fraction = valid.mean(axis=1)
+    shift = np.hypot(cx, cy)
+    ok = ((valid_fraction >= config.min_valid_fraction) & (shift <= config.max_shift * radius0)
+          & (np.abs(r / radius0 - 1.0) <= config.max_shift) & (depth > 0) & np.isfinite(depth) & (n_used >= 5))
+    return RimFit(col=circles[:, 0] + cx / xs, row=circles[:, 1] + cy, diameter_px=2.0 * r,
+                  rim_height=rim_height, floor_height=floor_height, depth=depth, valid_fraction=valid_fraction,
+                  residual_px=residual, sigma_centre_px=sigma_r * np.sqrt(2.0 / np.maximum(n_used, 1.0)),
+                  sigma_diameter_px=2.0 * sigma_r / np.sqrt(np.maximum(n_used, 1.0)),
+                  sigma_depth=rim_spread / np.sqrt(np.maximum(n_used, 1.0)), ok=ok)
+
+
+def fit_rims(height: np.ndarray | list[np.ndarray], circles: np.ndarray, config: RimConfig = RimConfig(),
+             x_scale: np.ndarray | None = None) -> RimFit:
+    """Fit rims around guesses ``circles`` (k, 3: col, row, diameter, level-0 px) on ``height``.
+
+    ``height`` is a float raster (NaN = no data) or its pyramid from :func:`scale_space.pyramid`.
+    Each iteration re-centres on the previous fit; a fit is ``ok`` only if every iteration was.
+    """
+    levels = height if isinstance(height, list) else pyramid(height, 12)
+    current = np.asarray(circles, float).reshape(-1, 3).copy()
+    ok = np.ones(current.shape[0], bool)
+    fit = None
+    for iteration in range(config.iterations):
+        window = (config.r_inner, config.r_outer) if iteration == 0 else (config.refine_inner, config.refine_outer)
+        fit = _fit_once(levels, current, config, x_scale, window)
+        ok &= fit.ok
+        good = fit.ok
+        current[good] = np.column_stack([fit.col, fit.row, fit.diameter_px])[good]
+    assert fit is not None
+    return RimFit(**{**fit.__dict__, "ok": ok})

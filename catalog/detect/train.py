@@ -1,0 +1,172 @@
+"""``python -m catalog.detect.train --out models/crater_cnn``: train, calibrate and save the crater CNN.
+
+Trains :class:`~catalog.detect.cnn.model.CraterNet` on patches of synthetic renderings (``sim``) and of
+the real NAC training tiles (minus the fixed validation tiles), mixed, then fine-tuned on the real tiles
+only (synthetic-to-real adaptation). Then fits the confidence calibration on the validation tiles and
+writes ``crater_cnn.pt`` (state dict) and ``config.json`` (architecture, inference settings,
+calibration, training provenance and validation scores) into ``--out``. A fixed step count and seed
+make the run reproducible; ``--minutes`` caps wall time for experiments (then it is not).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from catalog.atomic import atomic_path, write_text_atomic
+from catalog.detect.cnn import validate
+from catalog.detect.cnn.calibration import Calibration, fit_calibration
+from catalog.detect.cnn.detector import CnnDetector, InferenceConfig, bundle_config
+from catalog.detect.cnn.loss import crater_loss
+from catalog.detect.cnn.model import CraterNet, ModelConfig
+from catalog.detect.cnn.nac import VALIDATION_TILES, load_nac_sources, nac_tile_names
+from catalog.detect.cnn.sampler import PatchSampler, SamplerConfig
+from catalog.detect.cnn.sources import Source
+from catalog.detect.cnn.synthetic import SynthConfig, load_synthetic
+
+log = logging.getLogger("catalog.detect.train")
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+WEIGHTS_NAME = "crater_cnn.pt"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation schedule.
+
+    steps: optimiser steps in total (4000); finetune_fraction: final share of them on real tiles
+        only (0.25). batch: patches per step (16). lr: peak AdamW learning rate of the one-cycle
+        schedule (3e-3). weight_decay: AdamW decay (1e-4). seed: seeds torch and the sampler (0).
+    """
+
+    steps: int = 4000
+    finetune_fraction: float = 0.25
+    batch: int = 16
+    lr: float = 3e-3
+    weight_decay: float = 1e-4
+    seed: int = 0
+
+
+def train_network(sampler: PatchSampler, model_config: ModelConfig, config: TrainConfig,
+                  minutes: float | None = None) -> tuple[CraterNet, dict]:
+    """Optimise a fresh network on ``sampler`` batches; returns it (eval mode) and a training log."""
+    torch.manual_seed(config.seed)
+    net = CraterNet(model_config)
+    opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=config.lr, total_steps=config.steps, pct_start=0.1)
+    finetune_from = int(config.steps * (1.0 - config.finetune_fraction))
+    start, history, running = time.monotonic(), [], []
+    net.train()
+    for step in range(config.steps):
+        batch = sampler.batch(config.batch, nac_fraction=1.0 if step >= finetune_from else None)
+        loss, parts = crater_loss(net(batch["image"]), batch)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        running.append(parts)
+        if (step + 1) % 100 == 0 or step + 1 == config.steps:
+            mean = {k: float(np.mean([r[k] for r in running])) for k in running[0]}
+            elapsed = time.monotonic() - start
+            history.append({"step": step + 1, "elapsed_s": round(elapsed, 1), **mean})
+            log.info("step %d/%d  heat %.3f  regression %.3f  %.0f s", step + 1, config.steps,
+                     mean["heat"], mean["regression"], elapsed)
+            running = []
+            if minutes is not None and elapsed > 60.0 * minutes:
+                log.warning("stopping at step %d: --minutes %.1f reached", step + 1, minutes)
+                break
+    net.eval()
+    return net, {"steps_run": step + 1, "train_seconds": round(time.monotonic() - start, 1), "history": history}
+
+
+def calibrate(weights: Path, val_sources: list[Source], inference: InferenceConfig,
+              write_config: Callable[[InferenceConfig, Calibration], None]) -> tuple[Calibration, float, dict]:
+    """Fit the calibration on the validation sources, pick the F1-best confidence cut and score it.
+
+    ``write_config`` stores a (inference, calibration) pair next to ``weights`` so the detector can
+    be reloaded with it; the detections are re-matched after calibration because the size term of
+    the calibration may reorder them.
+    """
+    open_inference = replace(inference, min_confidence=0.0)
+    write_config(open_inference, Calibration())
+    raw = validate.evaluate(CnnDetector(weights), val_sources)
+    calibration = fit_calibration(raw.det[:, 3], raw.det[:, 2], raw.det_truth >= 0)
+    write_config(open_inference, calibration)
+    calibrated = validate.evaluate(CnnDetector(weights), val_sources)
+    cuts = np.round(np.arange(0.2, 0.71, 0.05), 2)
+    f1 = [validate.scores(calibrated, min_confidence=c)["f1"] for c in cuts]
+    best = float(cuts[int(np.nanargmax(f1))])
+    write_config(replace(inference, min_confidence=best), calibration)
+    return calibration, best, validate.scores(calibrated, min_confidence=best)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line entry point (see the module docstring)."""
+    parser = argparse.ArgumentParser(prog="python -m catalog.detect.train", description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, required=True, help="output folder, e.g. models/crater_cnn")
+    parser.add_argument("--nac-dir", type=Path, default=REPO_ROOT.parent / "shared/data/lro_nac_ce4/train",
+                        help="real NAC tiles with labels (default ../shared/data/lro_nac_ce4/train)")
+    parser.add_argument("--cache", type=Path, default=REPO_ROOT / "build/cnn_data",
+                        help="cache of synthetic training images (default build/cnn_data)")
+    parser.add_argument("--sim-images", type=int, default=64,
+                        help="synthetic training images, sim seeds 0..N-1 (64; 0 = real tiles only)")
+    parser.add_argument("--seed", type=int, default=TrainConfig.seed)
+    parser.add_argument("--steps", type=int, default=TrainConfig.steps)
+    parser.add_argument("--quick", action="store_true", help="smoke run: 200 steps, 4 synthetic images")
+    parser.add_argument("--minutes", type=float, default=None, help="wall-time cap (breaks reproducibility)")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch CPU threads (1: the committed weights were trained so; more threads change "
+                             "the floating-point reduction order and hence the weights slightly)")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    torch.set_num_threads(args.threads)
+    try:
+        names = nac_tile_names(args.nac_dir)
+        missing = sorted(set(VALIDATION_TILES) - set(names))
+        if missing:
+            raise ValueError(f"{args.nac_dir}: validation tiles missing: {missing}")
+        train_sources = load_nac_sources(args.nac_dir, [n for n in names if n not in VALIDATION_TILES])
+        val_sources = load_nac_sources(args.nac_dir, list(VALIDATION_TILES))
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    config = TrainConfig(steps=200 if args.quick else args.steps, seed=args.seed)
+    model_config, sampler_config, inference, synth = ModelConfig(), SamplerConfig(), InferenceConfig(), SynthConfig()
+    sim_seeds = range(min(args.sim_images, 4) if args.quick else args.sim_images)
+    sim_sources = load_synthetic(sim_seeds, args.cache, synth)
+    sampler = PatchSampler(train_sources + sim_sources, model_config, sampler_config, seed=config.seed)
+    log.info("training on %d NAC tiles and %d synthetic images; validation tiles %s", len(train_sources),
+             len(sim_sources), ", ".join(VALIDATION_TILES))
+    net, train_log = train_network(sampler, model_config, config, args.minutes)
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    weights, config_path = args.out / WEIGHTS_NAME, args.out / "config.json"
+    with atomic_path(weights) as tmp:
+        torch.save(net.state_dict(), tmp)
+    provenance = {"training": {**asdict(config), "sampler": asdict(sampler_config), "synthetic": asdict(synth),
+                               "sim_seeds": [sim_seeds.start, sim_seeds.stop], **train_log,
+                               "nac_train_tiles": [s.name for s in train_sources],
+                               "nac_validation_tiles": list(VALIDATION_TILES)}}
+
+    def write_config(inference_: InferenceConfig, calibration_: Calibration) -> None:
+        write_text_atomic(config_path, json.dumps(bundle_config(model_config, inference_, calibration_, provenance),
+                                                  indent=1))
+
+    calibration, cut, val_scores = calibrate(weights, val_sources, inference, write_config)
+    provenance["validation"] = {"nac": val_scores}
+    write_config(replace(inference, min_confidence=cut), calibration)
+    log.info("validation (NAC, D >= 8 px, confidence >= %.2f): P %.3f R %.3f F1 %.3f", cut,
+             val_scores["precision"], val_scores["recall"], val_scores["f1"])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,155 @@
+"""Geometric crater detection in a rover-frame point cloud (shared by the lidar and stereo front ends).
+
+Stages: local ground model (``ground``) -> below-ground segmentation (``depression``) -> crater model fit
+around every candidate from two starting points (``rim_fit``) -> plausibility tests -> non-maximum suppression.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from onboard.detect.depression import DepressionConfig, find_depressions
+from onboard.detect.freespace import FreeSpaceConfig, free_space_samples
+from onboard.detect.ground import GroundConfig, GroundModel, fit_ground
+from onboard.detect.rim_fit import RimFit, RimFitConfig, fit_crater
+from onboard.detect.types import CraterDetections
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class CloudDetectorConfig:
+    """Parameters of the point-cloud crater detector (metres unless stated).
+
+    min_diameter_m / max_diameter_m: diameters that may be reported.
+    max_range_m: points and crater centres farther from the sensor are ignored.
+    min_score: minimum soft-L1 cost reduction of the crater model over flat ground (noise-normalised units).
+    score_scale: score at which confidence reaches 1 - 1/e.
+    depth_ratio: allowed rim-to-floor depth / diameter range.
+    min_inside: minimum number of points inside the fitted rim.
+    min_points: clouds with fewer points in range give no detections.
+    far_wall_shift: second starting centre, shifted towards the sensor by this fraction of the radius guess
+        (only the far wall of a crater is visible from outside it).
+    nms_factor: of two detections whose centres are closer than nms_factor * the larger radius, the weaker goes.
+    """
+
+    min_diameter_m: float = 3.0
+    max_diameter_m: float = 40.0
+    max_range_m: float = 30.0
+    min_score: float = 25.0
+    score_scale: float = 150.0
+    depth_ratio: tuple[float, float] = (0.06, 0.4)
+    min_inside: int = 6
+    min_points: int = 50
+    far_wall_shift: float = 0.6
+    nms_factor: float = 0.7
+    ground: GroundConfig = field(default_factory=GroundConfig)
+    depression: DepressionConfig = field(default_factory=DepressionConfig)
+    free_space: FreeSpaceConfig = field(default_factory=FreeSpaceConfig)
+    rim: RimFitConfig = field(default_factory=RimFitConfig)
+
+
+def validate_points(points: np.ndarray, name: str = "points") -> np.ndarray:
+    """(N, 3) float array of the finite rows of ``points``; raises ValueError on a wrong shape."""
+    pts = np.asarray(points, dtype=float)
+    if pts.size == 0:
+        return np.zeros((0, 3))
+    if pts.ndim != 2 or pts.shape[1] < 3:
+        raise ValueError(f"{name}: expected an (N, 3) array of x_forward, y_left, z_up metres, got shape {pts.shape}")
+    pts = pts[:, :3]
+    return pts[np.all(np.isfinite(pts), axis=1)]
+
+
+def plausible(fit: RimFit, config: CloudDetectorConfig, sensor_xy: tuple[float, float]) -> bool:
+    """Whether a fitted crater passes the size, depth, support, score and range tests."""
+    diameter = 2.0 * fit.radius
+    ratio = fit.depth / diameter
+    rng = np.hypot(fit.cx - sensor_xy[0], fit.cy - sensor_xy[1])
+    return bool(not fit.at_bound and config.min_diameter_m <= diameter <= config.max_diameter_m
+                and config.depth_ratio[0] <= ratio <= config.depth_ratio[1]
+                and fit.n_inside >= config.min_inside and fit.score >= config.min_score
+                and rng <= config.max_range_m)
+
+
+def fits_to_detections(fits: list[RimFit], config: CloudDetectorConfig,
+                       catalog_ids: list[int] | None = None) -> CraterDetections:
+    """Convert crater fits to ``CraterDetections`` (confidence from the fit score)."""
+    ids = catalog_ids if catalog_ids is not None else [-1] * len(fits)
+    return CraterDetections.from_rows([
+        {"x_forward_m": f.cx, "y_left_m": f.cy, "diameter_m": 2 * f.radius, "sigma_m": f.sigma_xy,
+         "confidence": 1.0 - np.exp(-f.score / config.score_scale), "depth_m": f.depth, "catalog_id": cid}
+        for f, cid in zip(fits, ids)])
+
+
+def suppress_overlaps(fits: list[RimFit], factor: float, keep: list[RimFit] | None = None) -> list[RimFit]:
+    """Non-maximum suppression by score; fits overlapping any of ``keep`` (already accepted) are dropped too."""
+    accepted = list(keep or [])
+    n_keep = len(accepted)
+    for f in sorted(fits, key=lambda f: -f.score):
+        if all(np.hypot(f.cx - a.cx, f.cy - a.cy) > factor * max(f.radius, a.radius) for a in accepted):
+            accepted.append(f)
+    return accepted[n_keep:]
+
+
+@dataclass(frozen=True)
+class PreparedCloud:
+    """A point cloud cropped to the detection range with its ground model: rover-frame ``x, y`` (m), heights
+    ``dz`` above the local ground (m), height noise ``sigma`` (m) and ``bound`` marking free-space samples (upper
+    bounds on the terrain, see ``freespace``) appended after the real points."""
+
+    x: np.ndarray
+    y: np.ndarray
+    dz: np.ndarray
+    sigma: np.ndarray
+    bound: np.ndarray
+    ground: GroundModel | None
+
+
+def prepare_cloud(points: np.ndarray, sigma: np.ndarray, config: CloudDetectorConfig,
+                  sensor: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> PreparedCloud:
+    """Crop ``points`` (N, 3, rover frame, m) to ``max_range_m`` of the ``sensor`` origin (rover frame, m), fit
+    the local ground, and add the free-space samples of the sensor rays.
+
+    ``sigma`` is the per-point height noise (m, shape (N,)). Non-finite rows are dropped.
+    """
+    pts = np.asarray(points, float).reshape(-1, 3)
+    sig = np.broadcast_to(np.asarray(sigma, float), (len(pts),))
+    rng = np.hypot(pts[:, 0] - sensor[0], pts[:, 1] - sensor[1])
+    keep = np.all(np.isfinite(pts), axis=1) & np.isfinite(sig) & (rng <= config.max_range_m)
+    pts, sig = pts[keep], sig[keep]
+    if len(pts) < config.min_points:
+        empty = np.zeros(0)
+        return PreparedCloud(empty, empty, empty, empty, np.zeros(0, bool), None)
+    ground = fit_ground(pts, config.ground, extent_m=config.max_range_m + abs(sensor[0]) + abs(sensor[1]))
+    dz = pts[:, 2] - ground.height_at(pts[:, 0], pts[:, 1])
+    fx, fy, fdz = free_space_samples(pts, np.asarray(sensor, float), ground, config.free_space)
+    fsig = np.full(len(fx), float(np.median(sig)))
+    return PreparedCloud(np.concatenate([pts[:, 0], fx]), np.concatenate([pts[:, 1], fy]), np.concatenate([dz, fdz]),
+                         np.concatenate([sig, fsig]), np.concatenate([np.zeros(len(pts), bool), np.ones(len(fx), bool)]),
+                         ground)
+
+
+def search_craters(cloud: PreparedCloud, config: CloudDetectorConfig, sensor_xy: tuple[float, float] = (0.0, 0.0),
+                   exclude: list[RimFit] | None = None) -> list[RimFit]:
+    """Blind search: segment depressions in ``cloud`` and fit a crater to each; returns the accepted fits.
+
+    Fits overlapping one of ``exclude`` (craters already explained, e.g. by prior-guided fits) are dropped.
+    """
+    if len(cloud.x) == 0:
+        return []
+    bounds = (0.5 * config.min_diameter_m, 0.5 * config.max_diameter_m)
+    fits: list[RimFit] = []
+    for cand in find_depressions(cloud.x, cloud.y, cloud.dz, config.depression, sensor_xy):
+        shift = config.far_wall_shift * cand.radius
+        inits = [(cand.cx, cand.cy, cand.radius),
+                 (cand.cx - shift * cand.view_dir[0], cand.cy - shift * cand.view_dir[1], cand.radius * 1.2)]
+        tries = [fit_crater(cloud.x, cloud.y, cloud.dz, cloud.sigma, cloud.bound, init, bounds, config.rim)
+                 for init in inits]
+        tries = [t for t in tries if t is not None and plausible(t, config, sensor_xy)]
+        if tries:
+            fits.append(max(tries, key=lambda t: t.score))
+    accepted = suppress_overlaps(fits, config.nms_factor, keep=exclude)
+    log.debug("blind search: %d candidates fitted, %d accepted", len(fits), len(accepted))
+    return accepted

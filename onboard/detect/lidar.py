@@ -1,0 +1,36 @@
+"""Lidar front end: crater detection in one levelled rover-frame lidar scan."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from onboard.detect.cloud import CloudDetectorConfig, prepare_cloud, validate_points
+from onboard.detect.prior_guided import CatalogPrior, FieldOfView, detect_in_cloud
+from onboard.detect.types import CraterDetections
+
+
+@dataclass(frozen=True)
+class LidarDetectorConfig:
+    """Lidar detector parameters: per-point height noise ``noise_m`` (m, 1 sigma; dominated by the terrain
+    roughness that no crater model explains, not by the ~2 cm range noise), the height of the lidar origin above
+    the rover-frame origin ``sensor_height_m`` (m; HDL-32E on the mast) and the shared detector settings."""
+
+    noise_m: float = 0.05
+    sensor_height_m: float = 1.0
+    cloud: CloudDetectorConfig = field(default_factory=CloudDetectorConfig)
+
+
+def detect_lidar(points: np.ndarray, config: LidarDetectorConfig = LidarDetectorConfig(),
+                 prior: CatalogPrior | None = None) -> CraterDetections:
+    """Craters in a lidar scan ``points`` (N, 3: x forward, y left, z up; metres, levelled rover frame).
+
+    With a ``prior`` (catalog + pose estimate) the predicted catalog craters are fitted first (prior-guided mode)
+    and reported with their ``catalog_id``; the blind search adds the others.
+
+    Non-finite returns are ignored; an empty scan, or one without enough ground returns, gives no detections.
+    Raises ValueError when ``points`` is not (N, 3).
+    """
+    pts = validate_points(points)
+    cloud = prepare_cloud(pts, np.full(len(pts), config.noise_m), config.cloud, (0.0, 0.0, config.sensor_height_m))
+    return detect_in_cloud(cloud, config.cloud, FieldOfView(max_range_m=config.cloud.max_range_m), prior)

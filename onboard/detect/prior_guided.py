@@ -1,0 +1,109 @@
+"""Prior-guided detection: fit the catalog craters that should be in view before searching for new ones.
+
+Given the loaded catalog (``onboard.CraterMap``, map frame) and the current pose estimate, every catalog crater
+whose centre is predicted within the sensor's range and field of view is fitted with the crater model started
+at its predicted rover-frame position and catalog diameter; a fit is kept when it passes the usual plausibility
+tests and lies within the prediction gate. The blind search then runs on what is left.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from onboard.crater_map import CraterMap
+from onboard.detect.cloud import (CloudDetectorConfig, PreparedCloud, fits_to_detections, plausible,
+                                  search_craters, suppress_overlaps)
+from onboard.detect.rim_fit import RimFit, fit_crater
+from onboard.detect.types import CraterDetections
+from onboard.geometry import Pose, map_to_rover, wrap_angle
+
+
+@dataclass(frozen=True)
+class CatalogPrior:
+    """What the rover believes: the loaded catalog, its pose estimate and the 1-sigma position error (m)."""
+
+    cmap: CraterMap
+    pose: Pose
+    position_sigma_m: float
+
+
+@dataclass(frozen=True)
+class PriorGuidedConfig:
+    """Parameters of the prior-guided fit.
+
+    gate_sigma: a fit must land within gate_sigma * sqrt(pose sigma^2 + catalog sigma^2) + gate_floor_m of the
+        predicted centre (plus gate_radius_frac of its radius).
+    radius_range: allowed fitted / catalog radius ratio.
+    max_gate_m: cap of the gate, so a lost rover does not fit everything to everything.
+    """
+
+    gate_sigma: float = 3.0
+    gate_floor_m: float = 1.0
+    gate_radius_frac: float = 0.3
+    radius_range: tuple[float, float] = (0.6, 1.6)
+    max_gate_m: float = 8.0
+
+
+@dataclass(frozen=True)
+class FieldOfView:
+    """Where the sensor sees the ground: rover-frame sensor position (m), range limit (m), the bearing of the
+    view axis (rad, CCW from rover +x) and the half-angle of the horizontal field of view around it
+    (rad; pi = all around, as a lidar)."""
+
+    sensor_xy: tuple[float, float] = (0.0, 0.0)
+    max_range_m: float = 30.0
+    half_angle_rad: float = np.pi
+    axis_rad: float = 0.0
+
+
+def predict_visible(prior: CatalogPrior, fov: FieldOfView, min_diameter_m: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Indices into ``prior.cmap`` and rover-frame centres (k, 2, m) of catalog craters expected in view."""
+    cmap = prior.cmap
+    reach = fov.max_range_m + 0.5 * float(cmap.diameter.max(initial=0.0)) + prior.position_sigma_m
+    idx = cmap.query_radius(prior.pose.x, prior.pose.y, reach)
+    idx = idx[cmap.diameter[idx] >= min_diameter_m]
+    xy = map_to_rover(prior.pose, cmap.xy[idx])
+    rel = xy - np.asarray(fov.sensor_xy)
+    rng = np.hypot(rel[:, 0], rel[:, 1])
+    radius = 0.5 * cmap.diameter[idx]
+    bearing = np.abs(wrap_angle(np.arctan2(rel[:, 1], rel[:, 0]) - fov.axis_rad))
+    margin = np.arcsin(np.clip(radius / np.maximum(rng, 1e-9), 0.0, 1.0))
+    keep = (rng - radius <= fov.max_range_m) & (bearing - margin <= fov.half_angle_rad)
+    return idx[keep], xy[keep]
+
+
+def guided_fits(cloud: PreparedCloud, prior: CatalogPrior, fov: FieldOfView, config: CloudDetectorConfig,
+                guide: PriorGuidedConfig = PriorGuidedConfig()) -> tuple[list[RimFit], list[int]]:
+    """Fits of the predicted catalog craters that the cloud confirms, and their catalog ids."""
+    if len(cloud.x) == 0 or len(prior.cmap) == 0:
+        return [], []
+    idx, xy = predict_visible(prior, fov, config.min_diameter_m)
+    fits: list[RimFit] = []
+    ids: list[int] = []
+    for i, (px, py) in zip(idx, xy):
+        r_cat = 0.5 * prior.cmap.diameter[i]
+        bounds = (max(guide.radius_range[0] * r_cat, 0.5 * config.min_diameter_m),
+                  min(guide.radius_range[1] * r_cat, 0.5 * config.max_diameter_m))
+        if bounds[0] >= bounds[1]:
+            continue
+        fit = fit_crater(cloud.x, cloud.y, cloud.dz, cloud.sigma, cloud.bound, (px, py, r_cat), bounds, config.rim)
+        if fit is None or not plausible(fit, config, fov.sensor_xy):
+            continue
+        gate = min(guide.gate_sigma * np.hypot(prior.position_sigma_m, prior.cmap.sigma[i])
+                   + guide.gate_floor_m + guide.gate_radius_frac * r_cat, guide.max_gate_m)
+        if np.hypot(fit.cx - px, fit.cy - py) <= gate:
+            fits.append(fit)
+            ids.append(int(prior.cmap.ids[i]))
+    kept = suppress_overlaps(fits, config.nms_factor)
+    kept_ids = [ids[fits.index(f)] for f in kept]
+    return kept, kept_ids
+
+
+def detect_in_cloud(cloud: PreparedCloud, config: CloudDetectorConfig, fov: FieldOfView,
+                    prior: CatalogPrior | None = None) -> CraterDetections:
+    """Craters in a prepared cloud: prior-guided fits first (when ``prior`` is given), then the blind search."""
+    guided, ids = guided_fits(cloud, prior, fov, config) if prior is not None else ([], [])
+    blind = search_craters(cloud, config, fov.sensor_xy, exclude=guided)
+    return fits_to_detections(guided + blind, config, ids + [-1] * len(blind))

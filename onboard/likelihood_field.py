@@ -1,0 +1,146 @@
+"""Per-detection log-likelihood lookup table over a local window of the crater map.
+
+The measurement model of one detection at map point p with diameter d is a mixture of "explained by a catalog
+crater" and clutter (false detections, craters missing from the catalog):
+
+    L(p, d) = clutter + sum_j N2(p; c_j, s^2 I) * P(bin(d) | D_j)
+
+where s^2 = sigma_detection^2 + sigma_catalog^2 and P(bin | D_j) is the probability that a crater of diameter D_j
+is detected with a diameter inside the log-spaced bin of d. ``log L`` is tabulated on a grid for every diameter bin
+(splat each crater bilinearly, then a Gaussian blur), so scoring a detection for a particle is one array gather:
+the cost does not depend on the number of catalog craters, and the table covers only the window around the
+particles (queried through the map's KD-tree).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import gaussian_filter
+from scipy.special import ndtr
+
+from onboard.crater_map import CraterMap
+
+_TRUNCATE = 3.5  # Gaussian kernel radius in sigmas; beyond it a crater's term is below ~0.2 % of its peak
+
+
+@dataclass(frozen=True)
+class MeasurementConfig:
+    """Detection error model and lookup-table layout.
+
+    position_sigma_m: 1-sigma detection position error used when detections carry no 4th column (m).
+    diameter_sigma_m, diameter_sigma_rel: detection diameter error, absolute (m) and relative, in quadrature.
+    clutter_per_m2: density of unexplained detections relative to the matched-crater density (1/m^2): sets how far
+        a detection may sit from every catalog crater before it counts as clutter (about 3 sigma by default).
+    diameter_bin_ratio: ratio between successive diameter-bin edges.
+    res_m: table cell size (m). half_size_m: minimum half width of the table window (m).
+    max_cells: cap on bins x rows x cols; the cell size grows when a wider window is needed.
+    """
+
+    position_sigma_m: float = 3.0
+    diameter_sigma_m: float = 1.0
+    diameter_sigma_rel: float = 0.05
+    clutter_per_m2: float = 1e-4
+    diameter_bin_ratio: float = 1.3
+    res_m: float = 0.5
+    half_size_m: float = 80.0
+    max_cells: int = 12_000_000
+
+    def diameter_sigma(self, diameter: np.ndarray) -> np.ndarray:
+        """1-sigma diameter error (m) of a detection of a crater of ``diameter`` (m)."""
+        return np.hypot(self.diameter_sigma_m, self.diameter_sigma_rel * np.asarray(diameter))
+
+
+class LikelihoodField:
+    """``log L`` tables (float32) on a square window of the map, one per diameter bin; see the module docstring."""
+
+    def __init__(self, cmap: CraterMap, center_xy: tuple[float, float], half_size_m: float, sigma_m: float,
+                 config: MeasurementConfig) -> None:
+        self.sigma_m = float(sigma_m)
+        dmin, dmax = (float(cmap.diameter.min()), float(cmap.diameter.max())) if len(cmap) else (1.0, 2.0)
+        n_edges = int(np.ceil(np.log(dmax / dmin) / np.log(config.diameter_bin_ratio))) + 1
+        # interior edges; bin 0 is (0, edge0), the last bin (edge_last, inf)
+        self.edges = dmin * config.diameter_bin_ratio ** (np.arange(n_edges) + 0.5)
+        nb = n_edges + 1
+        res = config.res_m
+        side = int(np.ceil(2.0 * half_size_m / res)) + 2
+        if nb * side * side > config.max_cells:
+            res = 2.0 * half_size_m / (np.sqrt(config.max_cells / nb) - 2.0)
+            side = int(np.ceil(2.0 * half_size_m / res)) + 2
+        self.res = float(res)
+        self.x0 = center_xy[0] - 0.5 * side * res
+        self.y0 = center_xy[1] - 0.5 * side * res
+        self.side = side
+        self.n_bins = nb
+        self.log_clutter = float(np.log(config.clutter_per_m2))
+
+        margin = _TRUNCATE * sigma_m + res
+        idx = cmap.query_bbox(self.x0 - margin, self.y0 - margin, self.x0 + side * res + margin,
+                              self.y0 + side * res + margin)
+        dens = np.zeros((nb, side + 2 * self._pad, side + 2 * self._pad), dtype=np.float32)
+        if len(idx):
+            w = self._bin_probabilities(cmap.diameter[idx], config)
+            self._splat(dens, cmap.x[idx], cmap.y[idx], w)
+            for b in np.nonzero(w.max(axis=0) > 1e-6)[0]:  # bins no nearby crater can populate stay at clutter
+                dens[b] = gaussian_filter(dens[b], sigma=sigma_m / res, mode="constant", truncate=_TRUNCATE)
+        p = self._pad
+        table = np.log(np.float32(config.clutter_per_m2) + dens[:, p:p + side, p:p + side] / np.float32(res * res))
+        # the outermost ring is pure clutter: lookups outside the window are clipped onto it
+        table[:, 0, :] = table[:, -1, :] = table[:, :, 0] = table[:, :, -1] = self.log_clutter
+        self.table = np.ascontiguousarray(table, dtype=np.float32).ravel()
+
+    @property
+    def _pad(self) -> int:
+        """Cells added around the window while blurring, so craters just outside it still contribute."""
+        return int(np.ceil(_TRUNCATE * self.sigma_m / self.res)) + 1
+
+    def _bin_probabilities(self, diameter: np.ndarray, config: MeasurementConfig) -> np.ndarray:
+        """(m, n_bins) probability that a crater of each ``diameter`` is detected inside each diameter bin."""
+        s = config.diameter_sigma(diameter)[:, None]
+        cdf = ndtr((self.edges[None, :] - diameter[:, None]) / s)
+        cdf = np.concatenate([np.zeros((len(diameter), 1)), cdf, np.ones((len(diameter), 1))], axis=1)
+        return np.diff(cdf, axis=1)
+
+    def _splat(self, dens: np.ndarray, x: np.ndarray, y: np.ndarray, w: np.ndarray) -> None:
+        """Add unit-mass points (x, y) with per-bin weights ``w`` (m, nb) bilinearly onto ``dens`` (nb, rows, cols)."""
+        p = self._pad
+        u = (x - self.x0) / self.res - 0.5 + p
+        v = (y - self.y0) / self.res - 0.5 + p
+        i0, j0 = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+        fu, fv = u - i0, v - j0
+        n = dens.shape[1]
+        bins = np.arange(self.n_bins)
+        for di, dj, wc in ((0, 0, (1 - fu) * (1 - fv)), (1, 0, fu * (1 - fv)), (0, 1, (1 - fu) * fv), (1, 1, fu * fv)):
+            ii, jj = i0 + di, j0 + dj
+            ok = (ii >= 0) & (ii < n) & (jj >= 0) & (jj < n)
+            np.add.at(dens, (bins[None, :], jj[ok, None], ii[ok, None]), (w[ok] * wc[ok, None]).astype(np.float32))
+
+    def contains(self, xmin: float, ymin: float, xmax: float, ymax: float) -> bool:
+        """True when the box (map frame, m) lies inside the window, away from the clutter ring."""
+        lo_x, lo_y = self.x0 + self.res, self.y0 + self.res
+        hi_x, hi_y = self.x0 + (self.side - 1) * self.res, self.y0 + (self.side - 1) * self.res
+        return xmin >= lo_x and ymin >= lo_y and xmax <= hi_x and ymax <= hi_y
+
+    def bin_offsets(self, diameter: np.ndarray) -> np.ndarray:
+        """Flat table offsets (int32) of the diameter bins of detections with ``diameter`` (m)."""
+        return (np.searchsorted(self.edges, diameter) * (self.side * self.side)).astype(np.int32)
+
+    def log_likelihood(self, x: np.ndarray, y: np.ndarray, heading: np.ndarray, det: np.ndarray) -> np.ndarray:
+        """``log L`` (float32, (n, k)) of detections ``det`` (k, >=3: x_fwd, y_left, diameter) seen from n poses.
+
+        The poses (``x``, ``y`` in m, ``heading`` in rad, each (n,)) and every detection point must lie inside
+        the window (check with ``contains``); cost: a few float32 operations and one gather per (pose, detection).
+        """
+        inv = 1.0 / self.res
+        gx = ((x - self.x0) * inv).astype(np.float32)[:, None]
+        gy = ((y - self.y0) * inv).astype(np.float32)[:, None]
+        c = np.cos(heading).astype(np.float32)[:, None]
+        s = np.sin(heading).astype(np.float32)[:, None]
+        zx = (det[:, 0] * inv).astype(np.float32)
+        zy = (det[:, 1] * inv).astype(np.float32)
+        col = (gx + c * zx - s * zy).astype(np.int32)
+        flat = (gy + c * zy + s * zx).astype(np.int32)
+        flat *= np.int32(self.side)
+        flat += col
+        flat += self.bin_offsets(det[:, 2])
+        return np.take(self.table, flat)

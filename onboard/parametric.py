@@ -1,0 +1,192 @@
+"""Parametric (Gaussian-mixture) crater matcher fused with odometry.
+
+Every crater is a 2-D Gaussian with mean at its centre and sigma = ``shape_scale`` x radius (the seed paper's
+radius / 2), widened by the detection and catalog position errors. With the detections mapped through a pose
+theta, the pose-dependent part of the product approximation of KL(detections || catalog) (Hershey & Olsen 2007)
+is the negative log-overlap  sum_a -log(clutter + sum_b w_ab N(R z_a + t; c_b, S_ab)), where w_ab scores the
+diameter agreement. Adding the Gaussian odometry prior gives a MAP problem solved by a trust-region Newton method
+(scipy) with analytic gradient and Hessian; the inverse Hessian at the optimum is the fused covariance, which
+odometry then propagates to the next step (an iterated-EKF-like recursion). Wide priors go through the same
+global constellation search as the particle filter.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize
+
+from onboard.crater_map import CraterMap
+from onboard.estimate import Estimate, check_detections, check_finite, check_prior
+from onboard.geometry import Pose, wrap_angle
+from onboard.global_loc import GlobalConfig, GlobalLocalizer
+from onboard.likelihood_field import MeasurementConfig
+from onboard.motion import MotionNoise
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ParametricConfig:
+    """Gaussian-mixture matcher settings.
+
+    shape_scale: crater Gaussian sigma as a fraction of the radius (0.5: the paper's radius / 2).
+    clutter: constant mixture term for unexplained detections (1/m^3: per m^2 and per m of diameter).
+    heading_noise_per_m: odometry heading error per metre driven (rad/m).
+    max_local_sigma_m, max_local_sigma_deg: priors wider than this (1-sigma) use the global search.
+    lost_std_m: the status is "lost" while the position standard deviation exceeds this (m).
+    max_iter: optimiser iteration limit per update.
+    """
+
+    shape_scale: float = 0.5
+    clutter: float = 1e-5
+    heading_noise_per_m: float = 0.0005
+    max_local_sigma_m: float = 10.0
+    max_local_sigma_deg: float = 10.0
+    lost_std_m: float = 5.0
+    max_iter: int = 30
+    measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
+    global_search: GlobalConfig = field(default_factory=GlobalConfig)
+
+
+class _MixtureCost:
+    """Negative log posterior of the pose and its analytic derivatives for one set of detections."""
+
+    def __init__(self, z: np.ndarray, cat_xy: np.ndarray, log_w: np.ndarray, s2: np.ndarray, clutter: float,
+                 prior_mean: np.ndarray, prior_info: np.ndarray) -> None:
+        self.z, self.c, self.s2 = z, cat_xy, s2            # (k, 2), (m, 2), (k, m)
+        self.log_w = log_w - np.log(2.0 * np.pi * s2)      # (k, m): log weight and Gaussian normaliser
+        self.log_clutter = float(np.log(clutter))
+        self.mu, self.info = prior_mean, prior_info
+        self._key: bytes | None = None
+
+    def _eval(self, th: np.ndarray) -> None:
+        if self._key == th.tobytes():
+            return
+        self._key = th.tobytes()
+        c, s = np.cos(th[2]), np.sin(th[2])
+        rz = self.z @ np.array([[c, s], [-s, c]])           # R z  (k, 2)
+        v = rz @ np.array([[0.0, 1.0], [-1.0, 0.0]])        # dR/dphi z = (-(Rz)_y, (Rz)_x)
+        u = rz[:, None, :] + th[:2] - self.c[None, :, :]    # (k, m, 2)
+        e = self.log_w - 0.5 * (u**2).sum(axis=2) / self.s2
+        top = np.maximum(e.max(axis=1), self.log_clutter)
+        ee = np.exp(e - top[:, None])
+        denom = ee.sum(axis=1) + np.exp(self.log_clutter - top)
+        p = ee / denom[:, None]                              # responsibilities (k, m)
+        self.p_clutter = np.exp(self.log_clutter - top) / denom
+        dth = th - self.mu
+        dth[2] = wrap_angle(dth[2])
+        self.f = float(-(top + np.log(denom)).sum() + 0.5 * dth @ self.info @ dth)
+        g = -np.concatenate([u, (u * v[:, None, :]).sum(axis=2, keepdims=True)], axis=2) / self.s2[..., None]
+        gbar = np.einsum("km,kmi->ki", p, g)                 # (k, 3)
+        self.grad = -gbar.sum(axis=0) + self.info @ dth
+        # Hessian of each e_ab: -(1/S) [[1, 0, v_x], [0, 1, v_y], [v_x, v_y, |v|^2 - u . Rz]]
+        hm = np.zeros(g.shape[:2] + (3, 3))
+        hm[..., 0, 0] = hm[..., 1, 1] = 1.0
+        hm[..., 0, 2] = hm[..., 2, 0] = v[:, None, 0]
+        hm[..., 1, 2] = hm[..., 2, 1] = v[:, None, 1]
+        hm[..., 2, 2] = (v**2).sum(axis=1)[:, None] - (u * rz[:, None, :]).sum(axis=2)
+        hm /= -self.s2[..., None, None]
+        outer = np.einsum("km,kmi,kmj->ij", p, g, g) + np.einsum("km,kmij->ij", p, hm)
+        self.hess = -(outer - np.einsum("ki,kj->ij", gbar, gbar)) + self.info
+
+    def fun(self, th: np.ndarray) -> tuple[float, np.ndarray]:
+        self._eval(th)
+        return self.f, self.grad
+
+    def hessian(self, th: np.ndarray) -> np.ndarray:
+        self._eval(th)
+        return self.hess
+
+
+class ParametricLocalizer:
+    """Gaussian-mixture matcher over (x_m, y_m, heading_rad); same interface as ``ParticleFilter``.
+
+    ``prior``/``prior_sigma``: Gaussian prior (m, m, rad 1-sigma); ``odometry_noise``: 1-sigma odometry error as a
+    fraction of the distance driven.
+    """
+
+    def __init__(self, cmap: CraterMap, prior: Pose, prior_sigma: tuple[float, float, float],
+                 odometry_noise: float = 0.02, config: ParametricConfig | None = None) -> None:
+        check_finite("odometry_noise", odometry_noise)
+        self.config = config or ParametricConfig()
+        self.cmap = cmap
+        self.motion = MotionNoise(translation_rel=odometry_noise, heading_per_m=self.config.heading_noise_per_m,
+                                  heading_rel=odometry_noise)
+        self.mean = prior.as_array()
+        self.cov = check_prior(prior, prior_sigma)
+        self._n_matched = 0
+        self._global: GlobalLocalizer | None = None
+        sig = np.asarray(prior_sigma, dtype=np.float64)
+        if max(sig[0], sig[1]) > self.config.max_local_sigma_m or sig[2] > np.deg2rad(self.config.max_local_sigma_deg):
+            self._global = GlobalLocalizer(cmap, self.mean, self.cov, self.motion, self.config.measurement,
+                                           self.config.global_search)
+
+    @property
+    def searching(self) -> bool:
+        """True while the global constellation search runs (no absolute fix yet)."""
+        return self._global is not None
+
+    def predict(self, dx: float, dy: float, dheading: float) -> None:
+        """Propagate by an odometry increment: ``dx`` forward, ``dy`` left (m, rover frame), ``dheading`` (rad)."""
+        check_finite("predict(dx, dy, dheading)", dx, dy, dheading)
+        if self._global is not None:
+            self._global.predict(dx, dy, dheading)
+        else:
+            self.mean, self.cov = self.motion.propagate(self.mean, self.cov, dx, dy, dheading)
+
+    def update(self, detections: np.ndarray) -> None:
+        """Fuse detections (k, 3|4): x_forward_m, y_left_m, diameter_m[, sigma_m]; k may be 0."""
+        det = check_detections(detections)
+        if self._global is not None:
+            fix = self._global.update(det)
+            self._n_matched = 0
+            if fix is not None:
+                log.info("global fix accepted at (%.1f, %.1f)", fix.pose[0], fix.pose[1])
+                self.mean, self.cov, self._global = fix.start.copy(), fix.start_cov.copy(), None
+                for increment, past in fix.replay:
+                    self.predict(*increment) if past is None else self.update(past)
+            return
+        if not len(det):
+            return
+        cost = self._cost(det)
+        if cost is None:
+            return
+        res = minimize(cost.fun, self.mean.copy(), jac=True, hess=cost.hessian, method="trust-exact",
+                       options={"maxiter": self.config.max_iter})
+        cost._eval(res.x)
+        hess = 0.5 * (cost.hess + cost.hess.T)
+        evals, evecs = np.linalg.eigh(hess)
+        floor = np.linalg.eigvalsh(cost.info)[0]
+        evals = np.maximum(evals, floor)
+        self.mean = np.array([res.x[0], res.x[1], wrap_angle(res.x[2])])
+        self.cov = (evecs / evals) @ evecs.T
+        self._n_matched = int(np.count_nonzero(cost.p_clutter < 0.5))
+
+    def _cost(self, det: np.ndarray) -> _MixtureCost | None:
+        """The mixture cost for ``det`` against the catalog craters within reach of the prior."""
+        cfg, meas = self.config, self.config.measurement
+        sig_pos = float(np.sqrt(np.linalg.eigvalsh(self.cov[:2, :2])[-1]))
+        reach = float(np.hypot(det[:, 0], det[:, 1]).max())
+        r = reach * (1.0 + 3.0 * np.sqrt(self.cov[2, 2])) + 3.0 * sig_pos + 3.0 * meas.position_sigma_m + 20.0
+        idx = self.cmap.query_radius(self.mean[0], self.mean[1], r)
+        if not len(idx):
+            return None
+        d_cat = self.cmap.diameter[idx]
+        sig_det = np.where(np.isfinite(det[:, 3]), det[:, 3], meas.position_sigma_m)
+        shape = (cfg.shape_scale * 0.5) ** 2
+        s2 = (shape * (det[:, 2, None] ** 2 + d_cat[None, :] ** 2) + sig_det[:, None] ** 2
+              + self.cmap.sigma[idx][None, :] ** 2)
+        sd = meas.diameter_sigma(d_cat)[None, :]
+        log_w = -0.5 * ((det[:, 2, None] - d_cat[None, :]) / sd) ** 2 - np.log(np.sqrt(2.0 * np.pi) * sd)
+        return _MixtureCost(det[:, :2], self.cmap.xy[idx], log_w, s2, cfg.clutter, self.mean.copy(),
+                            np.linalg.inv(self.cov))
+
+    def estimate(self) -> Estimate:
+        """MAP pose, Laplace covariance (m^2, m^2, rad^2) and status ("lost" during global search or wide spread)."""
+        if self._global is not None:
+            mean, cov = self._global.estimate()
+            return Estimate(Pose.from_array(mean), cov, "lost")
+        lost = np.sqrt(np.linalg.eigvalsh(self.cov[:2, :2])[-1]) > self.config.lost_std_m
+        return Estimate(Pose.from_array(self.mean), self.cov.copy(), "lost" if lost else "tracking", self._n_matched)

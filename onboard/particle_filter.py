@@ -1,0 +1,204 @@
+"""3-DOF particle filter localizing a rover against a crater catalog.
+
+Measurement model (see ``onboard.likelihood_field``): every detection is scored independently as a mixture of
+"a catalog crater of compatible diameter is near its map position" and clutter. This is the likelihood field of
+the whole detection set rather than the seed paper's mean IoU: it is a proper likelihood (so the weights and the
+covariance mean something), a false detection or a crater missing from the catalog costs a bounded penalty instead
+of vetoing a particle, catalog craters the rover misses cost nothing, and it is a table lookup per detection and
+particle. When the prior is too wide for the particles to sample it densely, the filter localizes globally
+(``onboard.global_loc``) and reports ``status="lost"`` until a fix is accepted.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from onboard.crater_map import CraterMap
+from onboard.estimate import Estimate, check_detections, check_finite, check_prior
+from onboard.geometry import Pose, wrap_angle
+from onboard.global_loc import GlobalConfig, GlobalLocalizer
+from onboard.likelihood_field import LikelihoodField, MeasurementConfig
+from onboard.motion import MotionNoise
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PFConfig:
+    """Particle filter settings.
+
+    heading_noise_per_m: odometry heading error per metre driven (rad/m), beside the ``odometry_noise`` argument.
+    resample_neff: resample when the effective sample size falls below this fraction of the particles.
+    roughening: post-resampling jitter as a fraction of the optimal Gaussian-kernel bandwidth (regularised PF).
+    capture_m, capture_deg: a particle this close to the truth (m, deg) scores like the truth.
+    min_capture_particles: expected particles inside the capture volume below which the filter searches globally.
+    lost_std_m: the status is "lost" while the position standard deviation exceeds this (m).
+    measurement, global_search: the detection model and the global-localization settings.
+    """
+
+    heading_noise_per_m: float = 0.0005
+    resample_neff: float = 0.5
+    roughening: float = 0.5
+    capture_m: float = 1.5
+    capture_deg: float = 2.0
+    min_capture_particles: float = 20.0
+    lost_std_m: float = 5.0
+    measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
+    global_search: GlobalConfig = field(default_factory=GlobalConfig)
+
+
+class ParticleFilter:
+    """Particle filter over (x_m, y_m, heading_rad) in the map frame.
+
+    ``prior``/``prior_sigma``: Gaussian prior (m, m, rad 1-sigma); ``odometry_noise``: 1-sigma odometry error as a
+    fraction of the distance driven; ``seed`` seeds every random draw.
+    """
+
+    def __init__(self, cmap: CraterMap, prior: Pose, prior_sigma: tuple[float, float, float],
+                 n_particles: int = 5000, odometry_noise: float = 0.02, seed: int = 0,
+                 config: PFConfig | None = None) -> None:
+        if n_particles < 10:
+            raise ValueError(f"n_particles: need at least 10, got {n_particles}")
+        check_finite("odometry_noise", odometry_noise)
+        self.config = config or PFConfig()
+        self.cmap = cmap
+        self.n = int(n_particles)
+        self.motion = MotionNoise(translation_rel=odometry_noise, heading_per_m=self.config.heading_noise_per_m,
+                                  heading_rel=odometry_noise)
+        self._rng = np.random.default_rng(seed)
+        self._field: LikelihoodField | None = None
+        self._global: GlobalLocalizer | None = None
+        self._n_matched = 0
+        self.particles = np.zeros((self.n, 3))
+        self.log_w = np.zeros(self.n)
+        self._w: np.ndarray | None = None
+        cov = check_prior(prior, prior_sigma)
+        self._start(prior.as_array(), cov)
+
+    # -- set-up -----------------------------------------------------------------------------------------------
+    def _covered(self, cov: np.ndarray) -> bool:
+        """Whether ``n`` particles sample the Gaussian ``cov`` densely enough to capture the true pose."""
+        cfg = self.config
+        vol = (2.0 * np.pi) ** 1.5 * np.sqrt(max(np.linalg.det(cov), 0.0))
+        capture = np.pi * cfg.capture_m**2 * 2.0 * np.deg2rad(cfg.capture_deg)
+        return self.n * min(capture / max(vol, 1e-30), 1.0) >= cfg.min_capture_particles
+
+    def _start(self, mean: np.ndarray, cov: np.ndarray) -> None:
+        """Sample particles from N(mean, cov), or fall back to the global search when they cannot cover it."""
+        if not self._covered(cov):
+            log.info("prior too wide for %d particles: global search", self.n)
+            self._global = GlobalLocalizer(self.cmap, mean, cov, self.motion, self.config.measurement,
+                                           self.config.global_search)
+            return
+        self._global = None
+        self.particles = mean + self._rng.standard_normal((self.n, 3)) @ np.linalg.cholesky(cov).T
+        self.particles[:, 2] = wrap_angle(self.particles[:, 2])
+        self.log_w = np.zeros(self.n)
+        self._w = None
+
+    # -- filter steps -----------------------------------------------------------------------------------------
+    @property
+    def searching(self) -> bool:
+        """True while the global constellation search runs (no absolute fix yet)."""
+        return self._global is not None
+
+    def predict(self, dx: float, dy: float, dheading: float) -> None:
+        """Propagate by an odometry increment: ``dx`` forward, ``dy`` left (m, rover frame), ``dheading`` (rad)."""
+        check_finite("predict(dx, dy, dheading)", dx, dy, dheading)
+        if self._global is not None:
+            self._global.predict(dx, dy, dheading)
+        else:
+            self.motion.sample(self.particles, dx, dy, dheading, self._rng)
+
+    def update(self, detections: np.ndarray) -> None:
+        """Weight the particles by detections (k, 3|4): x_forward_m, y_left_m, diameter_m[, sigma_m]; k may be 0."""
+        det = check_detections(detections)
+        if self._global is not None:
+            fix = self._global.update(det)
+            self._n_matched = 0
+            if fix is not None:
+                log.info("global fix accepted at (%.1f, %.1f)", fix.pose[0], fix.pose[1])
+                self._start(fix.start, fix.start_cov)
+                for increment, past in fix.replay:
+                    self.predict(*increment) if past is None else self.update(past)
+            return
+        if not len(det):
+            return
+        fld = self._field_for(det)
+        ll = fld.log_likelihood(self.particles[:, 0], self.particles[:, 1], self.particles[:, 2], det)
+        self.log_w += ll.sum(axis=1)
+        self.log_w -= self.log_w.max()
+        self._w = None
+        best = int(np.argmax(self.log_w))
+        self._n_matched = int(np.count_nonzero(ll[best] > fld.log_clutter + 1.0))
+        if self._neff() < self.config.resample_neff * self.n:
+            self._resample()
+
+    def _field_for(self, det: np.ndarray) -> LikelihoodField:
+        """The lookup table for these detections, rebuilt when the particles or their sensing reach leave it."""
+        meas = self.config.measurement
+        sig_det = np.nanmedian(det[:, 3]) if np.isfinite(det[:, 3]).any() else meas.position_sigma_m
+        reach = float(np.hypot(det[:, 0], det[:, 1]).max())
+        lo, hi = self.particles[:, :2].min(axis=0) - reach, self.particles[:, :2].max(axis=0) + reach
+        fld = self._field
+        if fld is None or not fld.contains(lo[0], lo[1], hi[0], hi[1]) or abs(fld.sigma_m / self._kernel_sigma(
+                sig_det, lo, hi) - 1.0) > 0.15:
+            half = max(meas.half_size_m, 0.5 * float((hi - lo).max()) + 20.0)
+            center = (float(0.5 * (lo[0] + hi[0])), float(0.5 * (lo[1] + hi[1])))
+            fld = self._field = LikelihoodField(self.cmap, center, half, self._kernel_sigma(sig_det, lo, hi), meas)
+        return fld
+
+    def _kernel_sigma(self, sig_det: float, lo: np.ndarray, hi: np.ndarray) -> float:
+        """Detection and catalog position errors combined (m) for the craters in the box lo-hi."""
+        idx = self.cmap.query_bbox(lo[0], lo[1], hi[0], hi[1])
+        sig_cat = float(np.median(self.cmap.sigma[idx])) if len(idx) else 0.0
+        return float(np.hypot(sig_det, sig_cat))
+
+    def _weights(self) -> np.ndarray:
+        """Normalised particle weights (cached until the log-weights change)."""
+        if self._w is None:
+            w = np.exp(self.log_w - self.log_w.max())
+            self._w = w / w.sum()
+        return self._w
+
+    def _neff(self) -> float:
+        w = self._weights()
+        return float(1.0 / np.dot(w, w))
+
+    def _resample(self) -> None:
+        """Systematic resampling, then a small Gaussian jitter shaped like the particle covariance."""
+        w = self._weights()
+        cdf = np.cumsum(w)
+        cdf[-1] = 1.0
+        idx = np.searchsorted(cdf, (self._rng.random() + np.arange(self.n)) / self.n)
+        _, cov = self._moments(w)
+        self.particles = self.particles[idx]
+        self.log_w = np.zeros(self.n)
+        self._w = None
+        h = self.config.roughening * (4.0 / (self.n * 5.0)) ** (1.0 / 7.0)
+        chol = np.linalg.cholesky(cov + np.diag([1e-8, 1e-8, 1e-10]))
+        self.particles += h * self._rng.standard_normal((self.n, 3)) @ chol.T
+        self.particles[:, 2] = wrap_angle(self.particles[:, 2])
+
+    def _moments(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Weighted mean (circular in heading) and covariance of the particles."""
+        p = self.particles
+        h = float(np.arctan2(np.dot(w, np.sin(p[:, 2])), np.dot(w, np.cos(p[:, 2]))))
+        mean = np.array([np.dot(w, p[:, 0]), np.dot(w, p[:, 1]), h])
+        d = p - mean
+        d[:, 2] = wrap_angle(d[:, 2])
+        cov = (d * w[:, None]).T @ d / max(1.0 - np.dot(w, w), 1e-12)
+        return mean, cov
+
+    def estimate(self) -> Estimate:
+        """Weighted-mean pose, covariance (m^2, m^2, rad^2) and status ("lost" during global search or wide spread)."""
+        if self._global is not None:
+            mean, cov = self._global.estimate()
+            return Estimate(Pose.from_array(mean), cov, "lost", 0, float("nan"))
+        w = self._weights()
+        mean, cov = self._moments(w)
+        lost = np.sqrt(np.linalg.eigvalsh(cov[:2, :2])[-1]) > self.config.lost_std_m
+        return Estimate(Pose.from_array(mean), cov, "lost" if lost else "tracking", self._n_matched,
+                        float(1.0 / np.dot(w, w)))

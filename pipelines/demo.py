@@ -1,0 +1,80 @@
+"""``make demo``: the whole LunarNav job end to end on the embedded default site.
+
+1. builds the default site's crater catalog (``pipelines.map``: synthetic site, orbital detection,
+   descent SfM ortho-mosaic, high-resolution detection, merge, GeoParquet export),
+2. writes its QA report (``pipelines.qa``),
+3. drives a rover across it in closed loop (``pipelines.traverse``: lidar/stereo crater detection,
+   particle filter and parametric matcher against the built catalog),
+4. prints what it achieved.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from collections.abc import Callable
+from typing import Any
+
+log = logging.getLogger("pipelines.demo")
+
+
+def _timed(label: str, fn: Callable[[], Any]) -> tuple[Any, float]:
+    """Run ``fn`` and log its wall time in seconds."""
+    log.info("== %s ==", label)
+    t0 = time.perf_counter()
+    result = fn()
+    elapsed = time.perf_counter() - t0
+    log.info("%s done in %.1f s", label, elapsed)
+    return result, elapsed
+
+
+def format_traverse_table(summary: dict[str, Any]) -> str:
+    """Render the traverse summary (per sensor, per localizer) as a fixed-width text table."""
+    header = (f"{'sensor':<8} {'localizer':<11} {'median m':>9} {'3-sigma m':>10} {'head 3s deg':>12} "
+              f"{'dead-reck m':>12} {'dist m':>8} {'cycle ms':>9}")
+    rows = [header, "-" * len(header)]
+    for sensor in ("lidar", "stereo"):
+        for localizer, m in (summary.get(sensor) or {}).items():
+            if not isinstance(m, dict) or "position_err_median_m" not in m:
+                continue
+            rows.append(f"{sensor:<8} {localizer:<11} {m['position_err_median_m']:>9.2f} "
+                        f"{m['position_err_p997_m']:>10.2f} {m['heading_err_p997_deg']:>12.2f} "
+                        f"{m['dead_reckoning_final_m']:>12.2f} {m['distance_m']:>8.0f} {m['cycle_ms_median']:>9.1f}")
+    return "\n".join(rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the demo on ``--site`` (default ``demo``); returns a process exit code."""
+    parser = argparse.ArgumentParser(prog="python -m pipelines.demo", description=__doc__.splitlines()[0])
+    parser.add_argument("--site", default="demo", help="site config name under pipelines/sites/ (default: demo)")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+                        datefmt="%H:%M:%S")
+
+    from pipelines.map import build_site_catalog
+    from pipelines.qa import build_qa_report
+    from pipelines.traverse import run_traverse
+
+    t_start = time.perf_counter()
+    catalog_summary, t_map = _timed("crater catalog (make map)", lambda: build_site_catalog(args.site))
+    qa_path, t_qa = _timed("QA report (make qa)", lambda: build_qa_report(args.site))
+    traverse_summary, t_trav = _timed("closed-loop traverse (make traverse)", lambda: run_traverse(args.site))
+    total = time.perf_counter() - t_start
+
+    print()
+    print(f"LunarNav demo on site '{args.site}'")
+    print(f"  catalog: {catalog_summary.get('n_craters', '?')} craters in {catalog_summary.get('n_tiles', '?')} tiles"
+          f" -> {catalog_summary.get('catalog_dir', '?')}  ({t_map:.0f} s)")
+    for key in ("precision", "recall", "f1"):
+        if key in catalog_summary:
+            print(f"  catalog {key} vs truth: {catalog_summary[key]:.3f}")
+    print(f"  QA report: {qa_path}  ({t_qa:.0f} s)")
+    print(f"  traverse ({t_trav:.0f} s):")
+    print(format_traverse_table(traverse_summary))
+    print(f"  total {total / 60:.1f} min")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,227 @@
+"""``python -m pipelines.traverse --site NAME`` (``make traverse``): closed-loop rover traverse against the catalog.
+
+The simulator drives a rover across the site (``build/NAME/site``) and logs true poses, noisy odometry, lidar scans
+and stereo pairs under ``build/NAME/traverse/sim``. For every sensor (lidar, stereo) and localizer (particle filter,
+parametric matcher) the onboard ``Localizer`` then replays the log: odometry + sensor frame -> crater detection ->
+matching against the catalog that the ground pipeline built (``build/NAME/catalog``; never the simulator's truth)
+-> pose. Writes ``summary.json`` (per sensor and localizer: median and 3-sigma position error, 3-sigma heading
+error, dead-reckoning final error, distance, median cycle time), ``traverse.png`` and ``error_vs_distance.png``.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import matplotlib
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from catalog.atomic import atomic_path, write_text_atomic
+from onboard import Pose
+from onboard.geometry import wrap_angle
+from onboard.localizer import Localizer, LocalizerConfig
+from onboard.tiles import read_craters
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (backend chosen first)
+
+log = logging.getLogger("pipelines.traverse")
+
+BUILD_ROOT = Path("build")
+SENSORS = ("lidar", "stereo")
+LOCALIZERS = ("pf", "parametric")
+
+
+@dataclass(frozen=True)
+class TraverseRunConfig:
+    """The closed-loop run (lengths in metres, angles in degrees).
+
+    steps / step_m / turn_sigma_deg: the simulated drive (sized so that the whole ``make demo`` stays in 15 min).
+    seed: seed of the drive, the sensor noise and the initial-pose draw (held out from all tuning).
+    prior_sigma_m / prior_sigma_deg: 1-sigma error of the initial pose given to the localizers (the initial
+        estimate is drawn from it around the true start).
+    sensors / localizers: which combinations to run.
+    """
+
+    steps: int = 60
+    step_m: float = 2.0
+    turn_sigma_deg: float = 5.0
+    seed: int = 2024
+    prior_sigma_m: float = 2.0
+    prior_sigma_deg: float = 2.0
+    sensors: tuple[str, ...] = SENSORS
+    localizers: tuple[str, ...] = LOCALIZERS
+
+    def __post_init__(self) -> None:
+        if set(self.sensors) - set(SENSORS) or set(self.localizers) - set(LOCALIZERS):
+            raise ValueError(f"sensors/localizers: choose from {SENSORS} / {LOCALIZERS}")
+        if self.steps < 1 or self.step_m <= 0:
+            raise ValueError(f"steps/step_m: need >= 1 and > 0, got {self.steps}, {self.step_m}")
+
+
+def simulate_drive(site_dir: Path, out_dir: Path, config: TraverseRunConfig) -> pd.DataFrame:
+    """Run the simulator's traverse over the site; returns the poses table (true and odometry)."""
+    from sim.traverse import TraverseConfig, write_traverse
+
+    sim_cfg = TraverseConfig(steps=config.steps, step_m=config.step_m, turn_sigma_deg=config.turn_sigma_deg)
+    return write_traverse(site_dir, out_dir, sim_cfg, sensors=config.sensors, seed=config.seed)
+
+
+def _sensor_frame(sim_dir: Path, sensor: str, step: int, calib: dict[str, Any]) -> dict[str, Any]:
+    """Keyword arguments of ``Localizer.step`` for one logged frame."""
+    if sensor == "lidar":
+        with np.load(sim_dir / "lidar" / f"scan_{step:04d}.npz") as z:
+            return {"scan": z["points"]}
+    left = cv2.imread(str(sim_dir / "stereo" / f"left_{step:04d}.png"), cv2.IMREAD_GRAYSCALE)
+    right = cv2.imread(str(sim_dir / "stereo" / f"right_{step:04d}.png"), cv2.IMREAD_GRAYSCALE)
+    return {"stereo": (left, right, calib["stereo"])}
+
+
+def replay(catalog_dir: Path, sim_dir: Path, poses: pd.DataFrame, sensor: str, estimator: str,
+           config: TraverseRunConfig) -> pd.DataFrame:
+    """Replay the logged drive through one ``Localizer``; one row per step with estimate, errors and timing."""
+    calib = json.loads((sim_dir / "calib.json").read_text())
+    rng = np.random.default_rng(config.seed)
+    sig = (config.prior_sigma_m, config.prior_sigma_m, np.radians(config.prior_sigma_deg))
+    start = poses.iloc[0]
+    draw = rng.standard_normal(3) * sig
+    prior = Pose(start.x_m + draw[0], start.y_m + draw[1], float(wrap_angle(start.heading_rad + draw[2])))
+    loc = Localizer(catalog_dir, prior, sig, LocalizerConfig(estimator=estimator, seed=config.seed))
+    rows = []
+    for row in tqdm(poses.itertuples(index=False), total=len(poses), desc=f"{sensor}/{estimator}", unit="step"):
+        odo = (row.odom_dx_m, row.odom_dy_m, row.odom_dheading_rad)
+        res = loc.step(odo, **_sensor_frame(sim_dir, sensor, int(row.step), calib))
+        est = res.estimate
+        rows.append({"step": int(row.step), "x_m": est.pose.x, "y_m": est.pose.y, "heading_rad": est.pose.heading,
+                     "status": est.status, "n_detections": len(res.detections),
+                     "n_guided": int(np.sum(res.detections.catalog_id >= 0)), "cycle_ms": res.cycle_ms,
+                     "position_err_m": float(np.hypot(est.pose.x - row.x_m, est.pose.y - row.y_m)),
+                     "heading_err_deg": float(np.degrees(abs(wrap_angle(est.pose.heading - row.heading_rad))))})
+    return pd.DataFrame(rows)
+
+
+def path_metrics(poses: pd.DataFrame, run: pd.DataFrame) -> dict[str, float]:
+    """The summary metrics of one replay (see the module docstring)."""
+    dist = float(np.sum(np.hypot(np.diff(poses.x_m), np.diff(poses.y_m))))
+    last = poses.iloc[-1]
+    return {"position_err_median_m": float(np.median(run.position_err_m)),
+            "position_err_p997_m": float(np.percentile(run.position_err_m, 99.7)),
+            "heading_err_p997_deg": float(np.percentile(run.heading_err_deg, 99.7)),
+            "position_err_final_m": float(run.position_err_m.iloc[-1]),
+            "dead_reckoning_final_m": float(np.hypot(last.odom_x_m - last.x_m, last.odom_y_m - last.y_m)),
+            "distance_m": dist, "cycle_ms_median": float(np.median(run.cycle_ms)),
+            "detections_per_step": float(run.n_detections.mean()),
+            "lost_fraction": float(np.mean(run.status == "lost"))}
+
+
+def _save_png(fig: plt.Figure, path: Path) -> None:
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
+def plot_traverse(poses: pd.DataFrame, runs: dict[str, pd.DataFrame], catalog_dir: Path, path: Path) -> None:
+    """Map view: catalog craters, true path, dead reckoning and every localizer's estimates."""
+    pad = 40.0
+    bbox = (poses.x_m.min() - pad, poses.y_m.min() - pad, poses.x_m.max() + pad, poses.y_m.max() + pad)
+    cat = read_craters(catalog_dir, bbox)
+    fig, ax = plt.subplots(figsize=(8, 8))
+    for x, y, d in zip(cat["x"], cat["y"], cat["diameter"]):
+        ax.add_patch(plt.Circle((x, y), d / 2, fill=False, color="0.6", lw=0.6))
+    ax.plot(poses.x_m, poses.y_m, "k-", lw=2, label="truth")
+    ax.plot(poses.odom_x_m, poses.odom_y_m, "k--", lw=1, label="dead reckoning")
+    for name, run in runs.items():
+        ax.plot(run.x_m, run.y_m, "-", lw=1, label=name)
+    ax.set_xlim(bbox[0], bbox[2])
+    ax.set_ylim(bbox[1], bbox[3])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
+    ax.set_title(f"closed-loop traverse against the built catalog ({len(cat['x'])} craters shown)")
+    ax.legend(loc="best", fontsize=8)
+    _save_png(fig, path)
+
+
+def plot_errors(poses: pd.DataFrame, runs: dict[str, pd.DataFrame], path: Path) -> None:
+    """Position error vs distance driven for every localizer, with the dead-reckoning error line."""
+    dist = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(poses.x_m), np.diff(poses.y_m)))])
+    dr = np.hypot(poses.odom_x_m - poses.x_m, poses.odom_y_m - poses.y_m)
+    fig, ax = plt.subplots(figsize=(9, 5))
+    ax.plot(dist, dr, "k--", label="dead reckoning")
+    for name, run in runs.items():
+        ax.plot(dist[: len(run)], run.position_err_m, label=name)
+    ax.set_xlabel("distance driven (m)")
+    ax.set_ylabel("position error (m)")
+    ax.set_yscale("log")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("position error vs distance")
+    _save_png(fig, path)
+
+
+def run_traverse(site_name: str, config: TraverseRunConfig = TraverseRunConfig(),
+                 build_root: Path = BUILD_ROOT) -> dict[str, Any]:
+    """Simulate and replay the closed-loop traverse of ``build_root/site_name``; returns the summary dict.
+
+    Raises FileNotFoundError when the site or its catalog has not been built (``make map SITE=name``).
+    """
+    site_dir = build_root / site_name / "site"
+    catalog_dir = build_root / site_name / "catalog"
+    out_dir = build_root / site_name / "traverse"
+    for need in (site_dir / "site.json", catalog_dir / "manifest.json"):
+        if not need.is_file():
+            raise FileNotFoundError(f"{need}: missing; build the site first with `make map SITE={site_name}`")
+    sim_dir = out_dir / "sim"
+    poses = simulate_drive(site_dir, sim_dir, config)
+    summary: dict[str, Any] = {"site": site_name, "config": dataclasses.asdict(config)}
+    runs: dict[str, pd.DataFrame] = {}
+    for sensor in config.sensors:
+        summary[sensor] = {}
+        for estimator in config.localizers:
+            run = replay(catalog_dir, sim_dir, poses, sensor, estimator, config)
+            runs[f"{sensor}/{estimator}"] = run
+            summary[sensor][estimator] = path_metrics(poses, run)
+            with atomic_path(out_dir / f"steps_{sensor}_{estimator}.csv") as tmp:
+                run.to_csv(tmp, index=False)
+    plot_traverse(poses, runs, catalog_dir, out_dir / "traverse.png")
+    plot_errors(poses, runs, out_dir / "error_vs_distance.png")
+    write_text_atomic(out_dir / "summary.json", json.dumps(summary, indent=2))
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI entry: run the traverse of ``--site`` and print the final error table."""
+    from pipelines.demo import format_traverse_table
+
+    parser = argparse.ArgumentParser(prog="python -m pipelines.traverse", description=__doc__.splitlines()[0])
+    parser.add_argument("--site", default="demo", help="site name under build/ (default: demo)")
+    parser.add_argument("--steps", type=int, default=TraverseRunConfig.steps)
+    parser.add_argument("--step-m", type=float, default=TraverseRunConfig.step_m)
+    parser.add_argument("--seed", type=int, default=TraverseRunConfig.seed)
+    parser.add_argument("--sensors", default=",".join(SENSORS), help="comma list of lidar,stereo")
+    parser.add_argument("--build-root", type=Path, default=BUILD_ROOT)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+                        datefmt="%H:%M:%S")
+    try:
+        config = TraverseRunConfig(steps=args.steps, step_m=args.step_m, seed=args.seed,
+                                   sensors=tuple(s for s in args.sensors.split(",") if s))
+        summary = run_traverse(args.site, config, args.build_root)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(format_traverse_table(summary))
+    print(f"wrote {args.build_root / args.site / 'traverse'}/summary.json, traverse.png, error_vs_distance.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

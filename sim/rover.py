@@ -1,0 +1,209 @@
+"""Rover sensors ray-cast against the terrain: an HDL-32E-like lidar and a PCAM-like stereo pair.
+
+Rover frame: x forward, y left, z up, levelled, origin on the ground under the rover. Pose: any object with
+``x``, ``y`` (map metres) and ``heading`` (radians CCW from map +x), e.g. ``onboard.geometry.Pose``.
+Camera frames follow OpenCV (x right, y down, z forward).
+"""
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from sim.detail import SurfaceDetail
+from sim.orbital import SensorNoise, exposure_for, nac_image
+from sim.raycast import column_hits, march_distances
+from sim.reflectance import HapkeParams
+from sim.shading import ShadingField
+from sim.terrain import Terrain
+
+
+class PoseLike(Protocol):
+    x: float
+    y: float
+    heading: float
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    """Velodyne HDL-32E-like spinning lidar (angles in degrees, lengths in metres)."""
+
+    n_beams: int = 32
+    elevation_min_deg: float = -30.67
+    elevation_max_deg: float = 10.67
+    azimuth_step_deg: float = 0.16     # 2250 firings per revolution (10 Hz)
+    range_noise_m: float = 0.02        # 1-sigma range error
+    min_range_m: float = 1.0           # returns closer than this (rover body) are dropped
+    max_range_m: float = 100.0
+    mount_height_m: float = 1.0        # sensor origin above the ground under the rover
+    march_step_m: float | None = None  # ray-march step; default half a DEM pixel
+
+    def __post_init__(self) -> None:
+        if self.n_beams < 1 or self.azimuth_step_deg <= 0:
+            raise ValueError("LidarConfig: n_beams must be >= 1 and azimuth_step_deg > 0")
+        if not -90 < self.elevation_min_deg <= self.elevation_max_deg < 90:
+            raise ValueError("LidarConfig: need -90 < elevation_min_deg <= elevation_max_deg < 90")
+        if not 0 < self.min_range_m < self.max_range_m or self.mount_height_m <= 0 or self.range_noise_m < 0:
+            raise ValueError("LidarConfig: need 0 < min_range_m < max_range_m, mount_height_m > 0, range_noise_m >= 0")
+
+    @property
+    def elevations_rad(self) -> np.ndarray:
+        """Beam elevation angles (rad), ascending."""
+        return np.radians(np.linspace(self.elevation_min_deg, self.elevation_max_deg, self.n_beams))
+
+
+@dataclass(frozen=True)
+class StereoConfig:
+    """Chang'e PCAM-like rectified stereo pair on a mast (angles in degrees, lengths in metres)."""
+
+    baseline_m: float = 0.27
+    width_px: int = 1176
+    height_px: int = 864
+    hfov_deg: float = 19.7             # vertical FOV follows from square pixels (~14.5 deg)
+    mast_height_m: float = 1.5         # camera centres above the ground under the rover
+    mast_forward_m: float = 0.0        # camera centres ahead of the rover reference point
+    tilt_deg: float = 10.0             # optical axes pitched down from the horizontal
+    max_range_m: float = 100.0         # terrain beyond this shows as sky
+    psf_sigma_px: float = 0.6
+    noise: SensorNoise = SensorNoise(full_well_e=20000.0, read_noise_e=30.0)
+    exposure_percentile: float = 99.5  # auto-exposure: this percentile of the left image just below saturation
+    march_step_m: float | None = None  # ray-march step; default half a DEM pixel
+
+    def __post_init__(self) -> None:
+        if self.width_px < 8 or self.height_px < 8 or not 0 < self.hfov_deg < 170:
+            raise ValueError("StereoConfig: need width_px, height_px >= 8 and 0 < hfov_deg < 170")
+        if self.baseline_m <= 0 or self.mast_height_m <= 0 or self.max_range_m <= 1.0:
+            raise ValueError("StereoConfig: baseline_m, mast_height_m must be > 0 and max_range_m > 1")
+        if not -80 < self.tilt_deg < 80:
+            raise ValueError("StereoConfig: tilt_deg must be in (-80, 80)")
+
+    @property
+    def K(self) -> np.ndarray:
+        """3x3 intrinsic matrix shared by both (rectified) cameras."""
+        f = 0.5 * self.width_px / np.tan(np.radians(0.5 * self.hfov_deg))
+        return np.array([[f, 0.0, 0.5 * (self.width_px - 1)], [0.0, f, 0.5 * (self.height_px - 1)],
+                         [0.0, 0.0, 1.0]])
+
+
+def _level_axes() -> np.ndarray:
+    """Columns: OpenCV camera axes (right, down, forward) of a level forward camera, in the rover frame."""
+    return np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def _pitch_down(tilt_rad: float) -> np.ndarray:
+    """Rotation (camera frame) pitching the optical axis down by ``tilt_rad``."""
+    c, s = np.cos(tilt_rad), np.sin(tilt_rad)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, s], [0.0, -s, c]])
+
+
+def lidar_scan(terrain: Terrain, pose: PoseLike, config: LidarConfig = LidarConfig(), seed: int = 0) -> np.ndarray:
+    """One lidar revolution at ``pose``: (N, 3) float32 points (x forward, y left, z up) in the rover frame."""
+    rng = np.random.default_rng(seed)
+    ground = float(terrain.height_at(pose.x, pose.y))
+    z0 = ground + config.mount_height_m
+    azimuth = np.arange(0.0, 360.0, config.azimuth_step_deg)
+    az_rover = np.radians(azimuth)
+    elev = config.elevations_rad
+    step = config.march_step_m or 0.5 * terrain.res_m
+    d = march_distances(min(config.min_range_m, 0.5) * 0.5, config.max_range_m, step)
+    d_hit = column_hits(terrain, pose.x, pose.y, z0, az_rover + pose.heading, np.tan(elev), d)   # (A, B)
+    rng_m = d_hit / np.cos(elev)[None, :]
+    rng_m = rng_m + config.range_noise_m * rng.standard_normal(rng_m.shape)
+    ok = np.isfinite(rng_m) & (rng_m >= config.min_range_m) & (rng_m <= config.max_range_m)
+    a = np.broadcast_to(az_rover[:, None], rng_m.shape)[ok]
+    e = np.broadcast_to(elev[None, :], rng_m.shape)[ok]
+    r = rng_m[ok]
+    return np.stack([r * np.cos(e) * np.cos(a), r * np.cos(e) * np.sin(a),
+                     config.mount_height_m + r * np.sin(e)], axis=1).astype(np.float32)
+
+
+@functools.lru_cache(maxsize=4)
+def _surface_detail(dem_res_m: float, terrain_seed: int) -> SurfaceDetail:
+    """Sub-DEM detail tied to the terrain (same surface for every view of one site)."""
+    return SurfaceDetail(dem_res_m, seed=terrain_seed + 7919)
+
+
+def local_shading(terrain: Terrain, x: float, y: float, radius_m: float, sun_azimuth_deg: float,
+                  sun_incidence_deg: float, params: HapkeParams | None = None) -> ShadingField:
+    """ShadingField on the terrain window of ``radius_m`` around (x, y) (map metres), with sub-DEM detail."""
+    col, row = terrain.map_to_pixel(x, y)
+    r_px = int(np.ceil(radius_m / terrain.res_m))
+    h, w = terrain.height.shape
+    r0, r1 = max(0, int(row) - r_px), min(h, int(row) + r_px + 1)
+    c0, c1 = max(0, int(col) - r_px), min(w, int(col) + r_px + 1)
+    if r1 - r0 < 2 or c1 - c0 < 2:
+        raise ValueError(f"pose ({x:.1f}, {y:.1f}) m is outside the terrain {terrain.bounds_m}")
+    return ShadingField(terrain.height[r0:r1, c0:c1], terrain.res_m, terrain.x_west_m + c0 * terrain.res_m,
+                        terrain.y_north_m - r0 * terrain.res_m, terrain.albedo[r0:r1, c0:c1],
+                        sun_azimuth_deg, sun_incidence_deg, params=params,
+                        detail=_surface_detail(terrain.res_m, terrain.seed))
+
+
+def stereo_pair(terrain: Terrain, pose: PoseLike, config: StereoConfig = StereoConfig(),
+                sun_azimuth_deg: float = 135.0, sun_incidence_deg: float = 60.0, seed: int = 0,
+                params: HapkeParams | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Rectified stereo images (left, right uint8 (H, W)) at ``pose`` and their calibration.
+
+    calib: ``K`` (3x3), ``baseline_m``, ``width``, ``height``, and per camera ``R_rover_cam`` (columns = camera
+    axes in the rover frame) and ``t_rover_cam`` (camera centre in the rover frame, m).
+    """
+    shading = local_shading(terrain, pose.x, pose.y, config.max_range_m + 20.0, sun_azimuth_deg,
+                            sun_incidence_deg, params)
+    r_rover_cam = _level_axes() @ _pitch_down(np.radians(config.tilt_deg))
+    calib = {"K": config.K.tolist(), "baseline_m": config.baseline_m, "width": config.width_px,
+             "height": config.height_px, "rectified": True}
+    radiance = []
+    for name, side in (("left", 0.5), ("right", -0.5)):
+        t_rc = np.array([config.mast_forward_m, side * config.baseline_m, config.mast_height_m])
+        radiance.append(_render_camera(terrain, shading, pose, t_rc, r_rover_cam, config))
+        calib[name] = {"R_rover_cam": r_rover_cam.tolist(), "t_rover_cam": t_rc.tolist()}
+    # auto-exposure on the left image, shared by both cameras
+    exposure = exposure_for(radiance[0], percentile=config.exposure_percentile)
+    calib["exposure_if_full_scale"] = exposure
+    images = [nac_image(r, seed + k, psf_sigma_px=config.psf_sigma_px, noise=config.noise, exposure=exposure)
+              for k, r in enumerate(radiance)]
+    return images[0], images[1], calib
+
+
+def _render_camera(terrain: Terrain, shading: ShadingField, pose: PoseLike, t_rover_cam: np.ndarray,
+                   r_rover_cam: np.ndarray, config: StereoConfig) -> np.ndarray:
+    """I/F image of one pitched camera: render a level virtual camera column by column, then warp (homography)."""
+    K = config.K
+    f = K[0, 0]
+    pitch = _level_axes().T @ r_rover_cam                 # real camera frame -> level camera frame
+    w, h = config.width_px, config.height_px
+    border = np.concatenate([np.stack([np.linspace(0, w - 1, 64), np.full(64, y)], 1) for y in (0, h - 1)] +
+                            [np.stack([np.full(64, x), np.linspace(0, h - 1, 64)], 1) for x in (0, w - 1)])
+    rays = pitch @ np.linalg.inv(K) @ np.vstack([border.T, np.ones(len(border))])
+    uv = rays[:2] / rays[2]
+    (x_lo, y_lo), (x_hi, y_hi) = uv.min(axis=1), uv.max(axis=1)
+    vw, vh = int(np.ceil((x_hi - x_lo) * f)) + 3, int(np.ceil((y_hi - y_lo) * f)) + 3
+    cx, cy = -x_lo * f + 1.0, -y_lo * f + 1.0
+    xc = (np.arange(vw) - cx) / f                           # level camera: x right / z forward per column
+    yc = (np.arange(vh) - cy) / f
+    heading = pose.heading
+    cam_xy = np.array([pose.x, pose.y]) + np.array([[np.cos(heading), -np.sin(heading)],
+                                                    [np.sin(heading), np.cos(heading)]]) @ t_rover_cam[:2]
+    z0 = float(terrain.height_at(pose.x, pose.y)) + t_rover_cam[2]
+    azimuth = heading + np.arctan2(-xc, 1.0)                # map-frame direction of each column
+    horiz = np.sqrt(1.0 + xc * xc)
+    tan_e = -yc[None, :] / horiz[:, None]                   # (columns, rows)
+    step = config.march_step_m or 0.5 * terrain.res_m
+    d = march_distances(0.2, config.max_range_m, step)
+    d_hit = column_hits(terrain, cam_xy[0], cam_xy[1], z0, azimuth, tan_e, d).T       # (rows, columns)
+    sky = ~np.isfinite(d_hit)
+    d_hit = np.where(sky, 1.0, d_hit)
+    cos_a, sin_a = np.cos(azimuth)[None, :], np.sin(azimuth)[None, :]
+    x_hit, y_hit = cam_xy[0] + d_hit * cos_a, cam_xy[1] + d_hit * sin_a
+    dz = d_hit * tan_e.T
+    rng_m = np.sqrt(d_hit * d_hit + dz * dz)
+    to_cam = np.stack([-d_hit * cos_a, -d_hit * sin_a, -dz], axis=-1) / rng_m[..., None]
+    virtual = shading.radiance(x_hit, y_hit, to_cam, rng_m / f)
+    virtual[sky] = 0.0
+    k_virtual = np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
+    homography = k_virtual @ pitch @ np.linalg.inv(K)        # real pixel -> virtual pixel
+    return cv2.warpPerspective(virtual.astype(np.float32), homography, (w, h),
+                               flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)

@@ -1,0 +1,85 @@
+"""Lidar crater detector on analytic scans: accuracy, partial views, clutter rejection, bad input."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from test_detect_synthetic import lidar_scan
+
+from onboard.detect import CloudDetectorConfig, CraterDetections, LidarDetectorConfig, detect_lidar
+
+CRATERS = [(15.0, 2.0, 10.0, 2.0), (8.0, -8.0, 5.0, 1.0), (-12.0, 10.0, 16.0, 3.2)]
+
+
+@pytest.fixture(scope="module")
+def scan() -> np.ndarray:
+    return lidar_scan(CRATERS, seed=1)
+
+
+def _match(dets: CraterDetections, cx: float, cy: float, diameter: float) -> int | None:
+    d = np.hypot(dets.x_forward_m - cx, dets.y_left_m - cy)
+    i = int(np.argmin(d)) if len(dets) else -1
+    return i if i >= 0 and d[i] < 0.5 * diameter else None
+
+
+def test_finds_every_crater_with_accurate_centre_and_diameter(scan):
+    dets = detect_lidar(scan)
+    assert len(dets) == len(CRATERS)
+    for cx, cy, diameter, _ in CRATERS:
+        i = _match(dets, cx, cy, diameter)
+        assert i is not None, (cx, cy)
+        assert np.hypot(dets.x_forward_m[i] - cx, dets.y_left_m[i] - cy) < 0.1 * diameter
+        assert abs(dets.diameter_m[i] - diameter) < 0.1 * diameter
+        assert 0 < dets.sigma_m[i] < 1.0 and 0 < dets.confidence[i] <= 1.0
+    assert dets.as_array().shape == (3, 4)
+    assert np.all(dets.catalog_id == -1)
+
+
+def test_flat_ground_with_boulders_and_holes_gives_no_craters():
+    boulders = [(6.0, 3.0, 0.8), (-9.0, -4.0, 1.2), (12.0, -6.0, 1.0)]
+    pts = lidar_scan(boulders=boulders, seed=2)
+    # a hole in the cloud that is not a crater (dropouts, e.g. a dark patch): no returns in a 4 m disc
+    hole = np.hypot(pts[:, 0] - 10.0, pts[:, 1] - 10.0) < 4.0
+    assert len(detect_lidar(pts[~hole])) == 0
+
+
+def test_partial_arc_only_far_half_visible():
+    """A crater seen only through a 90 deg sector of the scan (the rest cut away) is still found."""
+    pts = lidar_scan([(12.0, 0.0, 8.0, 1.6)], seed=3)
+    bearing = np.degrees(np.arctan2(pts[:, 1] - 0.0, pts[:, 0] - 12.0))
+    keep = np.abs(bearing) < 80.0       # only the half of the crater beyond its centre
+    dets = detect_lidar(pts[keep | (np.hypot(pts[:, 0] - 12.0, pts[:, 1]) > 8.0)])
+    i = _match(dets, 12.0, 0.0, 8.0)
+    assert i is not None
+    assert abs(dets.diameter_m[i] - 8.0) < 1.2
+
+
+def test_bad_input_is_empty_or_clear_error():
+    assert len(detect_lidar(np.zeros((0, 3)))) == 0
+    assert len(detect_lidar(np.full((100, 3), np.nan))) == 0
+    assert len(detect_lidar(np.array([[1.0, 2.0, 0.0]] * 5))) == 0
+    sky_only = np.column_stack([np.zeros(50), np.zeros(50), np.linspace(5, 10, 50)])  # no ground at all
+    assert len(detect_lidar(sky_only)) == 0
+    with pytest.raises(ValueError, match="points"):
+        detect_lidar(np.zeros((10, 2)))
+
+
+def test_nan_returns_are_ignored(scan):
+    noisy = scan.copy()
+    noisy[::7] = np.nan
+    assert len(detect_lidar(noisy)) == len(CRATERS)
+
+
+def test_cycle_time_within_budget(scan):
+    detect_lidar(scan)
+    t0 = time.perf_counter()
+    for _ in range(3):
+        detect_lidar(scan)
+    assert (time.perf_counter() - t0) / 3 < 0.4   # budget 0.2 s; margin for a loaded CI machine
+
+
+def test_config_is_honoured(scan):
+    dets = detect_lidar(scan, LidarDetectorConfig(cloud=CloudDetectorConfig(min_diameter_m=6.0)))
+    assert np.all(dets.diameter_m >= 6.0)
+    assert len(dets) == 2

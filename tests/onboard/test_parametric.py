@@ -1,0 +1,40 @@
+"""Parametric matcher specifics: analytic derivatives and the Laplace covariance."""
+import numpy as np
+import pytest
+from scipy.optimize import approx_fprime, check_grad
+
+from onboard import CraterMap, ParametricLocalizer, Pose
+from onboard.parametric import _MixtureCost
+
+
+def test_gradient_and_hessian_match_finite_differences():
+    rng = np.random.default_rng(0)
+    cost = _MixtureCost(rng.normal(0, 20, (6, 2)), rng.normal(0, 20, (9, 2)), rng.normal(0, 1, (6, 9)),
+                        rng.uniform(5, 20, (6, 9)), 1e-5, np.array([0.5, 0.2, 0.1]), np.diag([1.0, 2.0, 3.0]))
+    th = np.array([1.0, -0.5, 0.3])
+    assert check_grad(lambda t: cost.fun(t)[0], lambda t: cost.fun(t)[1], th) < 1e-4
+    num = np.array([approx_fprime(th, lambda t: cost.fun(t)[1][i], 1e-6) for i in range(3)])
+    assert np.allclose(num, cost.hessian(th), atol=1e-3 * np.abs(num).max())
+
+
+def test_update_pulls_towards_the_craters_and_shrinks_covariance():
+    rng = np.random.default_rng(2)
+    cmap = CraterMap(rng.uniform(-50, 50, 30), rng.uniform(-50, 50, 30), rng.uniform(4, 15, 30))
+    truth = Pose(0.0, 0.0, 0.0)
+    near = np.hypot(cmap.x, cmap.y) < 40
+    det = np.column_stack([cmap.x[near], cmap.y[near], cmap.diameter[near], np.full(near.sum(), 0.5)])
+    gm = ParametricLocalizer(cmap, Pose(1.5, -1.0, 0.02), (2.0, 2.0, 0.05))
+    gm.update(det)
+    e = gm.estimate()
+    assert np.hypot(e.pose.x - truth.x, e.pose.y - truth.y) < 0.3
+    assert abs(e.pose.heading) < np.deg2rad(0.5)
+    assert np.all(np.linalg.eigvalsh(e.cov) > 0) and np.trace(e.cov[:2, :2]) < 1.0
+    assert e.n_matched == near.sum()
+
+
+def test_wide_prior_uses_the_global_search():
+    cmap = CraterMap([0.0, 10.0], [0.0, 5.0], [5.0, 8.0])
+    assert ParametricLocalizer(cmap, Pose(0, 0, 0), (50.0, 50.0, 0.1)).searching
+    assert not ParametricLocalizer(cmap, Pose(0, 0, 0), (5.0, 5.0, 0.1)).searching
+    with pytest.raises(ValueError, match="odometry_noise"):
+        ParametricLocalizer(cmap, Pose(0, 0, 0), (5.0, 5.0, 0.1), odometry_noise=np.nan)

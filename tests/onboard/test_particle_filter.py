@@ -1,0 +1,68 @@
+"""Particle-filter specifics: determinism, resampling, coverage switch, likelihood table."""
+import numpy as np
+import pytest
+
+from onboard import CraterMap, ParticleFilter, Pose
+from onboard.likelihood_field import LikelihoodField, MeasurementConfig
+
+
+@pytest.fixture
+def cmap():
+    rng = np.random.default_rng(5)
+    return CraterMap(rng.uniform(-200, 200, 100), rng.uniform(-200, 200, 100), rng.uniform(2, 20, 100))
+
+
+def detections_at(cmap, pose, rng, sigma=1.0):
+    c, s = np.cos(pose.heading), np.sin(pose.heading)
+    d = np.column_stack([cmap.x - pose.x, cmap.y - pose.y])
+    z = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
+    near = np.hypot(*z.T) < 40
+    return np.column_stack([z[near] + rng.normal(0, sigma, (near.sum(), 2)), cmap.diameter[near]])
+
+
+def test_same_seed_same_result_and_different_seed_differs(cmap):
+    rng = np.random.default_rng(0)
+    det = detections_at(cmap, Pose(0, 0, 0.2), rng)
+    out = []
+    for seed in (7, 7, 8):
+        pf = ParticleFilter(cmap, Pose(1.0, -1.0, 0.2), (2.0, 2.0, 0.03), n_particles=2000, seed=seed)
+        pf.predict(0.5, 0.0, 0.0)
+        pf.update(det)
+        out.append(pf.estimate().pose.as_array())
+    assert np.array_equal(out[0], out[1]) and not np.array_equal(out[0], out[2])
+
+
+def test_update_resamples_and_keeps_weights_normalised(cmap):
+    rng = np.random.default_rng(1)
+    truth = Pose(10.0, 5.0, 0.5)
+    pf = ParticleFilter(cmap, Pose(12.0, 3.0, 0.5), (3.0, 3.0, 0.05), n_particles=4000, seed=1)
+    for _ in range(5):
+        det = detections_at(cmap, truth, rng)
+        pf.update(det)
+        e = pf.estimate()
+        assert 1.0 <= e.neff <= 4000 * (1 + 1e-9) and np.isfinite(e.cov).all()
+    assert np.hypot(e.pose.x - truth.x, e.pose.y - truth.y) < 1.0
+    assert e.position_std_m < 1.5 and e.n_matched == len(det) >= 2
+
+
+def test_prior_too_wide_for_the_particles_switches_to_global_search(cmap):
+    narrow = ParticleFilter(cmap, Pose(0, 0, 0), (5.0, 5.0, 0.05), n_particles=1000)
+    wide = ParticleFilter(cmap, Pose(0, 0, 0), (100.0, 100.0, 0.3), n_particles=1000)
+    assert not narrow.searching and wide.searching
+    e = wide.estimate()
+    assert e.status == "lost" and np.allclose(np.sqrt(np.diag(e.cov)), (100.0, 100.0, 0.3))
+
+
+def test_likelihood_table_peaks_at_catalog_craters(cmap):
+    cfg = MeasurementConfig()
+    fld = LikelihoodField(cmap, (0.0, 0.0), 60.0, 3.0, cfg)
+    i = int(np.argmin(np.hypot(cmap.x, cmap.y)))
+    det = np.array([[0.0, 0.0, cmap.diameter[i]]])
+    at = fld.log_likelihood(np.array([cmap.x[i]]), np.array([cmap.y[i]]), np.zeros(1), det)[0, 0]
+    # 3 sigma away from every crater ~ clutter level; on the crater: the Gaussian peak dominates
+    assert at > fld.log_clutter + 3.0
+    peak = np.log(cfg.clutter_per_m2 + 1.0 / (2 * np.pi * 9.0))
+    assert at == pytest.approx(peak, abs=1.0)
+    far = fld.log_likelihood(np.array([cmap.x[i] + 0.5]), np.array([cmap.y[i]]), np.zeros(1),
+                             np.array([[0.0, 0.0, 200.0]]))[0, 0]
+    assert far < at  # incompatible diameter scores lower at the same place
