@@ -43,7 +43,7 @@ class CraterMap:
     @classmethod
     def from_parquet(cls, catalog_dir: str | os.PathLike, bbox: tuple[float, float, float, float] | None = None
                      ) -> CraterMap:
-        """Load the craters of a tiled catalog (``onboard.tiles`` format) inside ``bbox`` (xmin, ymin, xmax, ymax, m)."""
+        """Craters of a tiled catalog (``onboard.tiles`` format) inside ``bbox`` = (xmin, ymin, xmax, ymax), metres."""
         from onboard import tiles  # lazy: keeps pyarrow out of the import of the estimators
 
         cols = tiles.read_craters(catalog_dir, bbox)

@@ -1,13 +1,14 @@
 """Global localization by constellation matching of detections accumulated over a short drive.
 
 While the pose prior is too wide for a particle cloud (or a local optimiser) the rover dead-reckons, stores its
-inputs and its detections (in the odometry frame) for the last ``window_m`` metres, and clusters repeated sightings of the same
-crater (false detections rarely repeat). It then searches the rigid correction odometry-frame -> map-frame inside
-the prior: a Hough vote over heading offsets and translations from all diameter-compatible (cluster, catalog
-crater) pairs, then an iterated association + rigid least-squares refinement of the best peaks, each scored by
-the log-likelihood ratio of its matches against chance alignments. A fix is accepted only when the best
-hypothesis scores enough and clearly beats every distinct alternative; the estimator then re-runs the stored
-window from the corrected start pose, so nothing seen while lost is wasted.
+inputs and its detections (in the odometry frame) for the last ``window_m`` metres, and clusters repeated
+sightings of the same crater (false detections rarely repeat). It then searches the rigid correction
+odometry frame -> map frame inside the prior: a Hough vote over heading offsets and translations from all
+diameter-compatible (cluster, catalog crater) pairs, then an iterated association + rigid least-squares
+refinement of the best peaks, each scored by the log-likelihood ratio of its matches against chance
+alignments. A fix is accepted only when the best hypothesis scores enough and clearly beats every distinct
+alternative; the estimator then re-runs the stored window from the corrected start pose, so nothing seen while
+lost is wasted.
 """
 from __future__ import annotations
 

@@ -6,22 +6,22 @@ crater" and clutter (false detections, craters missing from the catalog):
     L(p, d) = clutter + sum_j N2(p; c_j, s^2 I) * P(bin(d) | D_j)
 
 where s^2 = sigma_detection^2 + sigma_catalog^2 and P(bin | D_j) is the probability that a crater of diameter D_j
-is detected with a diameter inside the log-spaced bin of d. ``log L`` is tabulated on a grid for every diameter bin
-(splat each crater bilinearly, then a Gaussian blur), so scoring a detection for a particle is one array gather:
-the cost does not depend on the number of catalog craters, and the table covers only the window around the
-particles (queried through the map's KD-tree).
+is detected with a diameter inside the log-spaced bin of d. ``log L`` is tabulated at cell centres for every
+diameter bin (the Gaussian sum is separable: one small matrix product per bin), so scoring a detection for a
+particle is one array gather whose cost does not depend on the number of catalog craters; the table covers only
+the window around the particles (craters fetched through the map's KD-tree).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import gaussian_filter
 from scipy.special import ndtr
 
 from onboard.crater_map import CraterMap
 
-_TRUNCATE = 3.5  # Gaussian kernel radius in sigmas; beyond it a crater's term is below ~0.2 % of its peak
+_MARGIN_SIGMAS = 4.0  # craters this many sigmas outside the window still contribute to it
+_MIN_BIN_PROBABILITY = 1e-3  # below this a crater's term in a diameter bin is < 20 % of the default clutter
 
 
 @dataclass(frozen=True)
@@ -74,25 +74,25 @@ class LikelihoodField:
         self.n_bins = nb
         self.log_clutter = float(np.log(config.clutter_per_m2))
 
-        margin = _TRUNCATE * sigma_m + res
+        margin = _MARGIN_SIGMAS * sigma_m
         idx = cmap.query_bbox(self.x0 - margin, self.y0 - margin, self.x0 + side * res + margin,
                               self.y0 + side * res + margin)
-        dens = np.zeros((nb, side + 2 * self._pad, side + 2 * self._pad), dtype=np.float32)
+        dens = np.zeros((nb, side, side), dtype=np.float32)
         if len(idx):
             w = self._bin_probabilities(cmap.diameter[idx], config)
-            self._splat(dens, cmap.x[idx], cmap.y[idx], w)
-            for b in np.nonzero(w.max(axis=0) > 1e-6)[0]:  # bins no nearby crater can populate stay at clutter
-                dens[b] = gaussian_filter(dens[b], sigma=sigma_m / res, mode="constant", truncate=_TRUNCATE)
-        p = self._pad
-        table = np.log(np.float32(config.clutter_per_m2) + dens[:, p:p + side, p:p + side] / np.float32(res * res))
-        # the outermost ring is pure clutter: lookups outside the window are clipped onto it
+            centres = (np.arange(side) + 0.5) * res
+            gx = np.exp(-0.5 * ((centres[None, :] - (cmap.x[idx] - self.x0)[:, None]) / sigma_m) ** 2)
+            gy = np.exp(-0.5 * ((centres[None, :] - (cmap.y[idx] - self.y0)[:, None]) / sigma_m) ** 2)
+            gx, gy = gx.astype(np.float32), gy.astype(np.float32)
+            use = w > _MIN_BIN_PROBABILITY
+            w = (w / (2.0 * np.pi * sigma_m**2)).astype(np.float32)
+            for b in np.nonzero(use.any(axis=0))[0]:  # separable: sum_j w_jb gy_j(row) gx_j(col)
+                j = np.nonzero(use[:, b])[0]
+                dens[b] = (gy[j].T * w[j, b]) @ gx[j]
+        table = np.log(np.float32(config.clutter_per_m2) + dens)
+        # the outermost ring is pure clutter, so a lookup clipped onto it reads "no crater"
         table[:, 0, :] = table[:, -1, :] = table[:, :, 0] = table[:, :, -1] = self.log_clutter
-        self.table = np.ascontiguousarray(table, dtype=np.float32).ravel()
-
-    @property
-    def _pad(self) -> int:
-        """Cells added around the window while blurring, so craters just outside it still contribute."""
-        return int(np.ceil(_TRUNCATE * self.sigma_m / self.res)) + 1
+        self.table = table.ravel()
 
     def _bin_probabilities(self, diameter: np.ndarray, config: MeasurementConfig) -> np.ndarray:
         """(m, n_bins) probability that a crater of each ``diameter`` is detected inside each diameter bin."""
@@ -100,20 +100,6 @@ class LikelihoodField:
         cdf = ndtr((self.edges[None, :] - diameter[:, None]) / s)
         cdf = np.concatenate([np.zeros((len(diameter), 1)), cdf, np.ones((len(diameter), 1))], axis=1)
         return np.diff(cdf, axis=1)
-
-    def _splat(self, dens: np.ndarray, x: np.ndarray, y: np.ndarray, w: np.ndarray) -> None:
-        """Add unit-mass points (x, y) with per-bin weights ``w`` (m, nb) bilinearly onto ``dens`` (nb, rows, cols)."""
-        p = self._pad
-        u = (x - self.x0) / self.res - 0.5 + p
-        v = (y - self.y0) / self.res - 0.5 + p
-        i0, j0 = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
-        fu, fv = u - i0, v - j0
-        n = dens.shape[1]
-        bins = np.arange(self.n_bins)
-        for di, dj, wc in ((0, 0, (1 - fu) * (1 - fv)), (1, 0, fu * (1 - fv)), (0, 1, (1 - fu) * fv), (1, 1, fu * fv)):
-            ii, jj = i0 + di, j0 + dj
-            ok = (ii >= 0) & (ii < n) & (jj >= 0) & (jj < n)
-            np.add.at(dens, (bins[None, :], jj[ok, None], ii[ok, None]), (w[ok] * wc[ok, None]).astype(np.float32))
 
     def contains(self, xmin: float, ymin: float, xmax: float, ymax: float) -> bool:
         """True when the box (map frame, m) lies inside the window, away from the clutter ring."""

@@ -66,8 +66,9 @@ class LocalizerConfig:
 
 @dataclass(frozen=True)
 class CycleResult:
-    """Output of one cycle: the pose estimate, the detections used (rover frame), the cycle time (ms, detection +
-    estimator update) and whether the catalog window was reloaded in this cycle."""
+    """Output of one cycle: the pose estimate, the detections used (rover frame), the cycle cost (ms of CPU time of
+    this process for detection + estimator update: the cost on one core, unaffected by other load on the machine)
+    and whether the catalog window was reloaded in this cycle."""
 
     estimate: Estimate
     detections: CraterDetections
@@ -141,7 +142,7 @@ class Localizer:
             raise ValueError("step: give either scan or stereo, not both")
         dx, dy, dh = (float(v) for v in odometry)
         check_finite("odometry", dx, dy, dh)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         self.estimator.predict(dx, dy, dh)
         predicted = self.estimator.estimate()
         reloaded = self._needs_reload(predicted.pose)
@@ -160,5 +161,5 @@ class Localizer:
         dets = dets.select(dets.confidence >= self.config.min_confidence)
         self.estimator.update(dets.as_array())
         est = self.estimator.estimate()
-        return CycleResult(estimate=est, detections=dets, cycle_ms=1e3 * (time.perf_counter() - t0),
+        return CycleResult(estimate=est, detections=dets, cycle_ms=1e3 * (time.process_time() - t0),
                            window_reloaded=reloaded)

@@ -62,6 +62,7 @@ class _MixtureCost:
         self._key: bytes | None = None
 
     def _eval(self, th: np.ndarray) -> None:
+        """Value, gradient and Hessian at pose ``th`` (m, m, rad), cached for repeated calls at the same point."""
         if self._key == th.tobytes():
             return
         self._key = th.tobytes()
@@ -92,10 +93,12 @@ class _MixtureCost:
         self.hess = -(outer - np.einsum("ki,kj->ij", gbar, gbar)) + self.info
 
     def fun(self, th: np.ndarray) -> tuple[float, np.ndarray]:
+        """Cost (nats) and its gradient at ``th``."""
         self._eval(th)
         return self.f, self.grad
 
     def hessian(self, th: np.ndarray) -> np.ndarray:
+        """3x3 Hessian of the cost at ``th``."""
         self._eval(th)
         return self.hess
 
@@ -138,7 +141,10 @@ class ParametricLocalizer:
 
     def update(self, detections: np.ndarray) -> None:
         """Fuse detections (k, 3|4): x_forward_m, y_left_m, diameter_m[, sigma_m]; k may be 0."""
-        det = check_detections(detections)
+        self._update(check_detections(detections))
+
+    def _update(self, det: np.ndarray) -> None:
+        """``update`` for detections already checked (k, 4; NaN sigma = default)."""
         if self._global is not None:
             fix = self._global.update(det)
             self._n_matched = 0
@@ -146,7 +152,7 @@ class ParametricLocalizer:
                 log.info("global fix accepted at (%.1f, %.1f)", fix.pose[0], fix.pose[1])
                 self.mean, self.cov, self._global = fix.start.copy(), fix.start_cov.copy(), None
                 for increment, past in fix.replay:
-                    self.predict(*increment) if past is None else self.update(past)
+                    self.predict(*increment) if past is None else self._update(past)
             return
         if not len(det):
             return

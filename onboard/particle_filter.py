@@ -114,7 +114,10 @@ class ParticleFilter:
 
     def update(self, detections: np.ndarray) -> None:
         """Weight the particles by detections (k, 3|4): x_forward_m, y_left_m, diameter_m[, sigma_m]; k may be 0."""
-        det = check_detections(detections)
+        self._update(check_detections(detections))
+
+    def _update(self, det: np.ndarray) -> None:
+        """``update`` for detections already checked (k, 4; NaN sigma = default)."""
         if self._global is not None:
             fix = self._global.update(det)
             self._n_matched = 0
@@ -122,11 +125,15 @@ class ParticleFilter:
                 log.info("global fix accepted at (%.1f, %.1f)", fix.pose[0], fix.pose[1])
                 self._start(fix.start, fix.start_cov)
                 for increment, past in fix.replay:
-                    self.predict(*increment) if past is None else self.update(past)
+                    self.predict(*increment) if past is None else self._update(past)
             return
         if not len(det):
             return
         fld = self._field_for(det)
+        if fld is None:  # the cloud spread beyond what the particles can sample: search globally again
+            self._start(*self._moments(self._weights()))
+            self._update(det)
+            return
         ll = fld.log_likelihood(self.particles[:, 0], self.particles[:, 1], self.particles[:, 2], det)
         self.log_w += ll.sum(axis=1)
         self.log_w -= self.log_w.max()
@@ -136,18 +143,23 @@ class ParticleFilter:
         if self._neff() < self.config.resample_neff * self.n:
             self._resample()
 
-    def _field_for(self, det: np.ndarray) -> LikelihoodField:
-        """The lookup table for these detections, rebuilt when the particles or their sensing reach leave it."""
+    def _field_for(self, det: np.ndarray) -> LikelihoodField | None:
+        """The lookup table for these detections, rebuilt when the particles or their sensing reach leave it.
+
+        None when, at a rebuild, the particle cloud has grown too wide for the particles to cover it.
+        """
         meas = self.config.measurement
         sig_det = np.nanmedian(det[:, 3]) if np.isfinite(det[:, 3]).any() else meas.position_sigma_m
         reach = float(np.hypot(det[:, 0], det[:, 1]).max())
         lo, hi = self.particles[:, :2].min(axis=0) - reach, self.particles[:, :2].max(axis=0) + reach
+        sigma = self._kernel_sigma(sig_det, lo, hi)
         fld = self._field
-        if fld is None or not fld.contains(lo[0], lo[1], hi[0], hi[1]) or abs(fld.sigma_m / self._kernel_sigma(
-                sig_det, lo, hi) - 1.0) > 0.15:
+        if fld is None or not fld.contains(lo[0], lo[1], hi[0], hi[1]) or abs(fld.sigma_m / sigma - 1.0) > 0.15:
+            if not self._covered(self._moments(self._weights())[1]):
+                return None
             half = max(meas.half_size_m, 0.5 * float((hi - lo).max()) + 20.0)
             center = (float(0.5 * (lo[0] + hi[0])), float(0.5 * (lo[1] + hi[1])))
-            fld = self._field = LikelihoodField(self.cmap, center, half, self._kernel_sigma(sig_det, lo, hi), meas)
+            fld = self._field = LikelihoodField(self.cmap, center, half, sigma, meas)
         return fld
 
     def _kernel_sigma(self, sig_det: float, lo: np.ndarray, hi: np.ndarray) -> float:

@@ -17,9 +17,12 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import rasterio
 
 from catalog.atomic import atomic_path
-from catalog.db import validate_catalog, write_catalog
+from catalog.db import read_catalog, validate_catalog, write_catalog
+from catalog.db.evaluate import compare_to_truth
+from catalog.detect.matching import MatchConfig
 from pipelines.stage_config import MapConfig, load_map_config
 from pipelines.stage_depth import fill_depths
 from pipelines.stage_detect import DEFAULT_DETECTOR, DetectJob, LazyCluster, detect_raster, lazy_cluster
@@ -34,6 +37,11 @@ log = logging.getLogger("pipelines.map")
 BUILD_ROOT = Path("build")
 DETECTIONS = "detections.parquet"
 STAGE_NAMES = ("site", "orbital_detect", "ortho", "ortho_detect", "merge", "depth", "catalog")
+#: craters smaller than this many orbital pixels are not scored against the truth (below detectability)
+EVAL_MIN_DIAMETER_PX = 4.0
+#: trained weights the default detector loads (``catalog.detect.cnn.DEFAULT_WEIGHTS`` lives here); hashed
+#: as inputs of the detection stages so new weights rerun them
+MODELS_DIR = Path(__file__).resolve().parents[1] / "models" / "crater_cnn"
 
 
 def _write_frame(frame: pd.DataFrame, path: Path) -> None:
@@ -47,6 +55,8 @@ def build_stages(config: MapConfig, cluster: LazyCluster, detector: str | Callab
     ``catalog.ortho``; tests inject stand-ins."""
     spec = config.site
     detector_name = detector if isinstance(detector, str) else f"{detector.__module__}:{detector.__qualname__}"
+    detect_code = ("pipelines.stage_detect", detector_name.partition(":")[0])
+    weights = tuple(sorted(p for p in MODELS_DIR.glob("*") if p.is_file())) if detector == DEFAULT_DETECTOR else ()
 
     def site(ctx: StageContext) -> dict[str, Any]:
         return run_site(spec, ctx)
@@ -104,16 +114,36 @@ def build_stages(config: MapConfig, cluster: LazyCluster, detector: str | Callab
 
     asdict = dataclasses.asdict
     return [
-        Stage("site", site, inputs=real_site_files(spec), params={"site": asdict(spec)}),
-        Stage("orbital_detect", orbital_detect, deps=("site",),
-              params={"detect": asdict(config.orbital_detect), "detector": detector_name}),
-        Stage("ortho", ortho, deps=("site",), params={"ortho": config.ortho, "builder": ortho_builder.__qualname__}),
-        Stage("ortho_detect", ortho_detect, deps=("site", "ortho"),
-              params={"detect": asdict(config.ortho_detect), "detector": detector_name, "coverage": COVERAGE_TIF}),
-        Stage("merge", merge, deps=("orbital_detect", "ortho", "ortho_detect"), params={"merge": asdict(config.merge)}),
-        Stage("depth", depth, deps=("site", "ortho", "merge"), params={"depth": asdict(config.depth)}),
-        Stage("catalog", catalog, deps=("site", "depth"), params={"catalog": asdict(config.catalog)}),
+        Stage("site", site, inputs=real_site_files(spec), params={"site": asdict(spec)},
+              code=("pipelines.stage_site", "sim") if spec.kind == "synthetic" else ("pipelines.stage_site",)),
+        Stage("orbital_detect", orbital_detect, deps=("site",), inputs=weights,
+              params={"detect": asdict(config.orbital_detect), "detector": detector_name}, code=detect_code),
+        Stage("ortho", ortho, deps=("site",), params={"ortho": config.ortho, "builder": ortho_builder.__qualname__},
+              code=("pipelines.stage_ortho", ortho_builder.__module__)
+              + (("catalog.ortho",) if ortho_builder is build_ortho_default else ())),
+        Stage("ortho_detect", ortho_detect, deps=("site", "ortho"), inputs=weights,
+              params={"detect": asdict(config.ortho_detect), "detector": detector_name, "coverage": COVERAGE_TIF},
+              code=detect_code),
+        Stage("merge", merge, deps=("orbital_detect", "ortho", "ortho_detect"), params={"merge": asdict(config.merge)},
+              code=("pipelines.stage_merge",)),
+        Stage("depth", depth, deps=("site", "ortho", "merge"), params={"depth": asdict(config.depth)},
+              code=("pipelines.stage_depth",)),
+        Stage("catalog", catalog, deps=("site", "depth"), params={"catalog": asdict(config.catalog)},
+              code=("catalog.db", "onboard.tile_schema")),
     ]
+
+
+def truth_scores(build_dir: Path) -> dict[str, float]:
+    """Precision, recall and F1 of the built catalog against the site's truth (empty without truth)."""
+    inputs = load_site_inputs(build_dir / "site")
+    if inputs.truth_craters is None:
+        return {}
+    with rasterio.open(inputs.orbital_image) as src:
+        min_d = EVAL_MIN_DIAMETER_PX * float(src.res[0])
+        floor = MatchConfig(floor_px=1.5 * float(src.res[0]))
+    scores = compare_to_truth(read_catalog(build_dir / "catalog"), pd.read_parquet(inputs.truth_craters), min_d,
+                              np.array([min_d, np.inf]), floor).scores
+    return {k: scores[k] for k in ("precision", "recall", "f1", "min_diameter_m")}
 
 
 def site_build_dir(site_name: str, build_root: str | Path = BUILD_ROOT) -> Path:
@@ -129,7 +159,8 @@ def build_site_catalog(site_name: str | Path, build_root: str | Path = BUILD_ROO
     ``site_name``: a name under ``pipelines/sites/`` or a TOML path. ``force``: stage names to rerun.
     ``scheduler``: Dask scheduler address (overrides the config and ``DASK_SCHEDULER_ADDRESS``);
     ``client``: an existing dask.distributed client to use instead. Summary keys: ``site``,
-    ``catalog_dir``, ``n_craters``, ``n_tiles``, ``stages`` ({name: "ran"|"skipped"}), ``seconds``.
+    ``catalog_dir``, ``n_craters``, ``n_tiles``, ``stages`` ({name: "ran"|"skipped"}), ``seconds`` and,
+    for a site with truth, ``precision``, ``recall``, ``f1`` (craters >= ``min_diameter_m``).
     Raises :class:`pipelines.stages.StageError` naming the failed stage.
     """
     config = load_map_config(site_name)
@@ -142,7 +173,8 @@ def build_site_catalog(site_name: str | Path, build_root: str | Path = BUILD_ROO
     catalog = next(r for r in results if r.name == "catalog")
     return {"site": config.site.name, "catalog_dir": str(build_dir / "catalog"),
             "n_craters": catalog.summary.get("n_craters"), "n_tiles": catalog.summary.get("n_tiles"),
-            "stages": {r.name: r.status for r in results}, "seconds": round(time.perf_counter() - t0, 1)}
+            "stages": {r.name: r.status for r in results}, "seconds": round(time.perf_counter() - t0, 1),
+            **truth_scores(build_dir)}
 
 
 def main(argv: list[str] | None = None) -> int:

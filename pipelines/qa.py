@@ -35,7 +35,7 @@ from catalog.db.evaluate import compare_to_truth
 from catalog.db.exports import read_scc
 from catalog.db.sfd import cumulative_sfd, fit_power_law, r_plot, rollover_diameter, sqrt2_bins
 from catalog.detect.matching import MatchConfig, match_detections
-from pipelines.map import BUILD_ROOT, site_build_dir
+from pipelines.map import BUILD_ROOT, EVAL_MIN_DIAMETER_PX, site_build_dir
 from pipelines.stage_config import load_map_config
 from pipelines.stage_detect import DEFAULT_DETECTOR, read_dem_window, resolve_detector
 from pipelines.stage_ortho import COVERAGE_TIF, ORTHO_TIF, has_ortho
@@ -53,13 +53,15 @@ class QAConfig:
 
     crop_m: side of the zoomed overlay crops, metres (120); overview_px: longest side of the overview
     image (1000); min_diameter_px: smallest orbital diameter scored against truth, in orbital pixels (4);
+    fit_min_diameter_px: the power law is fitted above max(this many orbital pixels, the SFD rollover) (10);
     agreement_crop_m: side of the orbital crop on which CNN and classical are run separately (200);
     dpi: PNG resolution (100); reference_counts: folder of real ``.scc`` counts (skipped if absent).
     """
 
     crop_m: float = 120.0
     overview_px: int = 1000
-    min_diameter_px: float = 4.0
+    min_diameter_px: float = EVAL_MIN_DIAMETER_PX
+    fit_min_diameter_px: float = 10.0
     agreement_crop_m: float = 200.0
     dpi: int = 100
     reference_counts: str = str(REFERENCE_COUNTS)
@@ -243,8 +245,11 @@ def plot_coverage_and_tiles(inputs: SiteInputs, ortho_dir: Path, manifest: dict,
     for tile in manifest["tiles"]:
         x0, y0, x1, y1 = tile["bounds_m"]
         ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, color=cmap(norm(tile["n_craters"]))))
-        ax.text((x0 + x1) / 2, (y0 + y1) / 2, f"{tile['tile_id']}\n{tile['n_craters']}", ha="center", va="center",
-                fontsize=7, color="white")
+        ax.text((x0 + x1) / 2, (y0 + y1) / 2, f"{tile['tile_id']}\n{tile['n_craters']} craters", ha="center",
+                va="center", fontsize=8, bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "none"})
+    e = inputs.extent_m
+    ax.plot([e[0], e[2], e[2], e[0], e[0]], [e[1], e[1], e[3], e[3], e[1]], "r--", lw=1.2, label="mapped area")
+    ax.legend(loc="lower right", fontsize=8)
     bounds = manifest["bounds_m"]
     ax.set(xlim=(bounds[0], bounds[2]), ylim=(bounds[1], bounds[3]), aspect="equal", xlabel="x east (m)",
            ylabel="y north (m)", title="craters per catalog tile")
@@ -297,7 +302,7 @@ def write_report(build_dir: Path, out_dir: Path, detector: Callable, config: QAC
         figures.append((f"descent ortho crop {config.crop_m:.0f} m", plot_overlay(
             ortho_dir / ORTHO_TIF, craters, truth, crop, "descent ortho crop", out_dir / "overlay_ortho_crop.png",
             config)))
-    d_fit = rollover_diameter(craters.diameter_m)
+    d_fit = max(rollover_diameter(craters.diameter_m), config.fit_min_diameter_px * res)
     fit = plot_sfd(craters, truth, area_km2, d_fit, out_dir / "sfd.png", out_dir / "rplot.png", config)
     figures += [("cumulative SFD with power-law fit and real counts", "sfd.png"), ("R-plot", "rplot.png")]
     numbers.update({"SFD fit slope": fit["slope"], "SFD fit slope 1σ": fit["slope_sigma"], "SFD fit D_min m": d_fit})
@@ -313,10 +318,15 @@ def write_report(build_dir: Path, out_dir: Path, detector: Callable, config: QAC
         numbers["median |diameter error| rel"] = float(comparison.errors.diameter_error_rel.abs().median())
         numbers["median |depth error| m"] = float(comparison.errors.depth_error_m.abs().median())
         tables.append(("scores by diameter (against truth)", comparison.by_diameter))
-    agreement = detector_agreement(inputs, detector, config)
-    figures.append(("CNN vs classical on the central orbital crop", plot_agreement(agreement, out_dir / "agreement.png",
-                                                                                    config)))
-    tables.append(("CNN vs classical agreement", agreement))
+    try:
+        agreement = detector_agreement(inputs, detector, config)
+    except ValueError as exc:  # e.g. no CNN weights yet: report it instead of failing the whole QA
+        log.warning("detector agreement unavailable: %s", exc)
+        numbers["CNN vs classical agreement"] = f"unavailable: {exc}"
+    else:
+        figures.append(("CNN vs classical on the central orbital crop",
+                        plot_agreement(agreement, out_dir / "agreement.png", config)))
+        tables.append(("CNN vs classical agreement", agreement))
     numbers["ortho coverage fraction"] = plot_coverage_and_tiles(inputs, ortho_dir, manifest, out_dir / "coverage.png",
                                                                  out_dir / "tiles.png", config)
     figures += [("ortho coverage and tile grid", "coverage.png"), ("craters per tile", "tiles.png")]
@@ -338,8 +348,8 @@ def build_qa_report(site_name: str | Path, build_root: str | Path = BUILD_ROOT,
     def qa(ctx: StageContext) -> dict[str, Any]:
         return write_report(build_dir, ctx.out_dir, resolve_detector(detector), config)
 
-    run_stage(Stage("qa", qa, deps=("site", "ortho", "catalog"), params={"qa": asdict(config), "detector": name}),
-              build_dir)
+    run_stage(Stage("qa", qa, deps=("site", "ortho", "catalog"), params={"qa": asdict(config), "detector": name},
+                    code=("pipelines.qa", "catalog.db")), build_dir)
     return build_dir / "qa" / "index.html"
 
 

@@ -54,8 +54,7 @@ def fill_depths(craters: pd.DataFrame, dems: Sequence[tuple[str | Path, float]],
     in priority order. Adds ``depth_source`` (the DEM file name, "detector" or "")."""
     out = craters.copy()
     for column in ("depth_m", "sigma_depth_m"):
-        if column not in out:
-            out[column] = np.nan
+        out[column] = out[column].astype(np.float64) if column in out else np.nan
     source = np.where(np.isfinite(out.depth_m.to_numpy(float)), "detector", "").astype(object)
     for path, sigma in dems:
         todo = ~np.isfinite(out.depth_m.to_numpy(float))

@@ -1,6 +1,7 @@
 """The ``ortho`` stage (descent SfM ortho-mosaic via ``catalog.ortho``) and its coverage mask."""
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,23 @@ def build_ortho_default(frames_dir: Path, orbital_tif: Path, dtm_tif: Path, out_
     """``catalog.ortho.build_ortho`` with ``OrthoConfig(**params)``; returns its report."""
     from catalog.ortho import OrthoConfig, build_ortho
 
-    return build_ortho(frames_dir, orbital_tif, dtm_tif, out_dir, OrthoConfig(**params))
+    return build_ortho(frames_dir, orbital_tif, dtm_tif, out_dir, nested_dataclass(OrthoConfig, params, "[ortho]"))
+
+
+def nested_dataclass(cls: type, params: Mapping[str, Any], where: str) -> Any:
+    """``cls(**params)`` where sub-tables of ``params`` become the dataclasses of the matching fields
+    (so ``[ortho.features]`` fills ``OrthoConfig.features``); ``ValueError`` naming ``where`` on bad keys."""
+    kwargs = {}
+    defaults = {f.name: f for f in dataclasses.fields(cls)}
+    for key, value in params.items():
+        field = defaults.get(key)
+        if field is None:
+            raise ValueError(f"{where}: unknown key {key!r}; allowed: {sorted(defaults)}")
+        sub = field.default_factory() if field.default_factory is not dataclasses.MISSING else field.default
+        if isinstance(value, dict) and dataclasses.is_dataclass(sub):
+            value = nested_dataclass(type(sub), value, f"{where}.{key}")
+        kwargs[key] = value
+    return cls(**kwargs)
 
 
 def run_ortho(inputs: SiteInputs, params: Mapping[str, Any], ctx: StageContext,

@@ -1,7 +1,7 @@
 """Resumable, atomic pipeline stages (make-like): each stage writes ``build/NAME/<stage>/`` once.
 
-A stage's *key* hashes its parameters, the content hashes of its external input files and the
-output digests of the stages it depends on. ``<stage>/stage.json`` records the key, the files written
+A stage's *key* hashes its parameters, the content hashes of its external input files and of the
+source code it runs, and the output digests of the stages it depends on. ``<stage>/stage.json`` records the key, the files written
 and a summary; a stage whose key and files are unchanged is skipped. A stage runs in a temporary
 sibling folder that replaces the old output only on success, so a failing stage leaves every
 earlier output (its own previous one included) intact and raises :class:`StageError` naming it.
@@ -9,6 +9,7 @@ earlier output (its own previous one included) intact and raises :class:`StageEr
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import json
 import logging
 import os
@@ -54,7 +55,9 @@ class Stage:
     """One step: ``run(ctx)`` writes into ``ctx.out_dir`` and returns a JSON-able summary dict.
 
     deps: names of upstream stages whose outputs it reads; inputs: external files it reads (hashed);
-    params: JSON-able parameters (part of the key: changing one reruns the stage and its dependants).
+    params: JSON-able parameters; code: modules or packages whose source it runs (hashed, so editing
+    the code reruns the stage). All are part of the key: changing one reruns the stage and, when its
+    output changes, its dependants.
     """
 
     name: str
@@ -62,6 +65,7 @@ class Stage:
     deps: tuple[str, ...] = ()
     inputs: tuple[Path, ...] = ()
     params: Mapping[str, Any] = field(default_factory=dict)
+    code: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -104,6 +108,22 @@ def read_record(stage_dir: Path) -> dict[str, Any] | None:
         return None
 
 
+def source_digest(module: str) -> str:
+    """SHA-256 over the ``.py`` sources of a module, or of every module of a package (not imported)."""
+    spec = importlib.util.find_spec(module)
+    if spec is None or spec.origin is None:
+        raise ValueError(f"code: module {module!r} not found")
+    if spec.submodule_search_locations:
+        files = sorted(p for root in spec.submodule_search_locations for p in Path(root).rglob("*.py"))
+    else:
+        files = [Path(spec.origin)]
+    digest = hashlib.sha256()
+    for path in files:
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
 def _input_hashes(stage: Stage) -> dict[str, str]:
     hashes = {}
     for path in stage.inputs:
@@ -120,7 +140,8 @@ def _stage_key(stage: Stage, build_dir: Path) -> tuple[str, dict[str, Any]]:
         if record is None:
             raise RuntimeError(f"upstream stage '{dep}' has no output in {build_dir}")
         deps[dep] = record["digest"]
-    basis = {"stage": stage.name, "params": stage.params, "inputs": _input_hashes(stage), "deps": deps}
+    basis = {"stage": stage.name, "params": stage.params, "inputs": _input_hashes(stage), "deps": deps,
+             "code": {module: source_digest(module) for module in stage.code}}
     key = hashlib.sha256(json.dumps(basis, sort_keys=True, default=str).encode()).hexdigest()
     return key, basis
 

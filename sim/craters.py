@@ -15,7 +15,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 RHO_MAX = 3.0          # ejecta extent in crater radii
-_N_RHO = 601           # samples of the radial profile tables
+_N_RHO = 2049          # samples of the radial profile tables (looked up by nearest sample)
 _N_DEGRADATION = 24    # quantisation levels of the profile shape by degradation
 _N_FLOOR = 8           # quantisation levels of the flat-floor fraction
 
@@ -72,9 +72,10 @@ class ProfileBank:
             for j, floor in enumerate(np.linspace(0.0, max(morphology.floor_max_fraction, 1e-6), _N_FLOOR)):
                 self.pos[i, j], self.neg[i, j] = self._shape(deg, floor)
         # older topography is replaced inside the cavity and kept outside the rim
-        self.inheritance = 0.5 * (1.0 + np.cos(np.pi * np.clip((self.rho - 0.8) / 0.35, 0.0, 1.0)))
+        self.inheritance = (0.5 * (1.0 + np.cos(np.pi * np.clip((self.rho - 0.8) / 0.35, 0.0, 1.0)))
+                            ).astype(np.float32)
         ejecta = np.clip(self.rho, 1.0, None) ** -2.5 * _taper(self.rho)
-        self.brightening = np.where(self.rho < 1.0, 1.0, ejecta)
+        self.brightening = np.where(self.rho < 1.0, 1.0, ejecta).astype(np.float32)
 
     def _shape(self, degradation: float, floor: float) -> tuple[np.ndarray, np.ndarray]:
         m = self.morphology
@@ -127,19 +128,21 @@ def stamp_crater(height: np.ndarray, albedo: np.ndarray, bank: ProfileBank, col:
     if win is None:
         return
     rows, cols, dist = win
-    rho = dist / np.float32(radius)
+    # nearest-sample lookup in the uniform rho tables (much faster than np.interp, error < 0.1 % of R)
+    idx = np.minimum((dist * np.float32((_N_RHO - 1) / (RHO_MAX * radius)) + np.float32(0.5)).astype(np.int32),
+                     _N_RHO - 1)
     i, j = bank.index(degradation, floor_fraction)
-    z = rim_px * np.interp(rho, bank.rho, bank.pos[i, j]) + (depth_px - rim_px) * np.interp(rho, bank.rho, bank.neg[i, j])
-    keep = np.interp(rho, bank.rho, bank.inheritance)
+    profile = (rim_px * bank.pos[i, j] + (depth_px - rim_px) * bank.neg[i, j]).astype(np.float32)
+    z = profile[idx]
+    keep = bank.inheritance[idx]
     patch = height[rows, cols]
-    cavity = rho < 1.0
+    cavity = idx < (_N_RHO - 1) / RHO_MAX
     reference = float(patch[cavity].mean()) if cavity.any() else float(patch.mean())
-    height[rows, cols] = patch + z.astype(np.float32) - (keep * (patch - reference)).astype(np.float32)
+    height[rows, cols] = patch + z - keep * (patch - np.float32(reference))
     if albedo_boost > 0:
-        target = 1.0 + albedo_boost
-        weight = np.interp(rho, bank.rho, bank.brightening).astype(np.float32)
+        weight = bank.brightening[idx]
         a = albedo[rows, cols]
-        albedo[rows, cols] = a + weight * (np.float32(target) - a)
+        albedo[rows, cols] = a + weight * (np.float32(1.0 + albedo_boost) - a)
 
 
 def stamp_boulder(height: np.ndarray, col: float, row: float, diameter_px: float, height_px: float) -> None:

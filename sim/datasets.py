@@ -98,7 +98,7 @@ def stereo_craters(out: Path, spec: StereoCraterSpec, limit: int | None, seed: i
     rows, terrains = [], {}
     for k, (diameter, approach, distance, incidence) in enumerate(tqdm(grid, desc="stereo pairs", unit="pair")):
         if diameter not in terrains:
-            sparse = SizeFrequency(n_break_per_km2=SizeFrequency().n_break_per_km2 * spec.background_density)
+            sparse = SizeFrequency(n_ref_per_km2=SizeFrequency().n_ref_per_km2 * spec.background_density)
             tcfg = TerrainConfig(size_m=spec.tile_m, res_m=spec.res_m, sfd=sparse)
             terrain = make_terrain(tcfg, seed=seed + int(diameter))
             add_crater(terrain, 0.0, 0.0, diameter, degradation=0.1)

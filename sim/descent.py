@@ -5,7 +5,7 @@ vectors (x east, y north, z up) into the camera frame; ``center_m`` is the camer
 """
 from __future__ import annotations
 
-import logging
+import dataclasses
 from dataclasses import dataclass, field
 
 import cv2
@@ -19,8 +19,6 @@ from sim.reflectance import HapkeParams
 from sim.render import cast_shadows, check_sun
 from sim.shading import ShadingField, flat_exposure
 from sim.terrain import Terrain
-
-log = logging.getLogger(__name__)
 
 # camera axes (right, down, forward) of a nadir camera with image top = north, as columns in the map frame
 _NADIR = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
@@ -42,7 +40,8 @@ class DescentConfig:
     psf_sigma_px: float = 0.6
     noise: SensorNoise = field(default_factory=lambda: SensorNoise(full_well_e=15000.0, read_noise_e=30.0))
     exposure_gain: float = 2.2         # full scale = this x the I/F of level ground from the zenith
-    ray_iterations: int = 8            # fixed-point iterations of the ray / height-field intersection
+    ray_iterations: int = 8            # at most this many fixed-point iterations of the ray / terrain intersection
+    ray_tolerance_m: float = 0.005     # ... stopping when no ray moves more than this
 
     def __post_init__(self) -> None:
         if self.n_frames < 1:
@@ -133,16 +132,11 @@ class DescentRenderer:
         t = self.terrain
         level = int(max(0, np.floor(np.log2(max(gsd_m / t.res_m, 1.0)))))
         if level not in self._levels:
-            scale = 2 ** level
-            shape = (max(2, t.height.shape[1] // scale), max(2, t.height.shape[0] // scale))
-            area = cv2.INTER_AREA
-            coarse = Terrain(cv2.resize(t.height, shape, interpolation=area), cv2.resize(t.albedo, shape, interpolation=area),
-                             t.res_m * t.height.shape[1] / shape[0], t.x_west_m, t.y_north_m, t.craters, t.boulders,
-                             t.config, t.seed) if level else t
-            shading = ShadingField(coarse.height, coarse.res_m, coarse.x_west_m, coarse.y_north_m, coarse.albedo,
-                                   *self.sun, params=self.params, detail=self.detail,
-                                   lit=cv2.resize(self._lit0, shape, interpolation=area) if level else self._lit0)
-            self._levels[level] = (coarse, shading)
+            grid, lit = (t, self._lit0) if level == 0 else (_downsampled(t, 2 ** level),
+                                                             _area_resize(self._lit0, 2 ** level))
+            shading = ShadingField(grid.height, grid.res_m, grid.x_west_m, grid.y_north_m, grid.albedo,
+                                   *self.sun, params=self.params, detail=self.detail, lit=lit)
+            self._levels[level] = (grid, shading)
         return self._levels[level]
 
     def render(self, frame: DescentFrame, seed: int) -> np.ndarray:
@@ -157,13 +151,30 @@ class DescentRenderer:
         if np.any(rays[..., 2] >= -1e-3):
             raise ValueError(f"{frame.name}: camera looks at or above the horizon")
         cx, cy, cz = (float(a) for a in frame.center_m)
-        t = (float(np.mean(grid.height)) - cz) / rays[..., 2]
-        for _ in range(c.ray_iterations):
-            x, y = cx + t * rays[..., 0], cy + t * rays[..., 1]
-            t = (sample_heights(grid, x, y) - np.float32(cz)) / rays[..., 2]
-        x, y = cx + t * rays[..., 0], cy + t * rays[..., 1]
+        t = (np.float32(np.mean(grid.height)) - np.float32(cz)) / rays[..., 2]
+        for _ in range(c.ray_iterations):              # fixed point t = (h(x(t)) - z_c) / d_z, contracting
+            x, y = np.float32(cx) + t * rays[..., 0], np.float32(cy) + t * rays[..., 1]
+            t_new = (sample_heights(grid, x, y) - np.float32(cz)) / rays[..., 2]
+            converged = float(np.max(np.abs(t_new - t))) < c.ray_tolerance_m
+            t = t_new
+            if converged:
+                break
+        x, y = np.float32(cx) + t * rays[..., 0], np.float32(cy) + t * rays[..., 1]
         norm = np.sqrt((rays * rays).sum(axis=-1))
         to_cam = -rays / norm[..., None]
         pixel_m = t * norm / np.float32(f)
         radiance = shading.radiance(x, y, to_cam, pixel_m)
         return nac_image(radiance, seed, psf_sigma_px=c.psf_sigma_px, noise=c.noise, exposure=self.exposure)
+
+
+def _area_resize(raster: np.ndarray, factor: int) -> np.ndarray:
+    """Area-average ``raster`` over ``factor`` x ``factor`` pixel blocks."""
+    size = (max(2, raster.shape[1] // factor), max(2, raster.shape[0] // factor))
+    return cv2.resize(raster, size, interpolation=cv2.INTER_AREA)
+
+
+def _downsampled(terrain: Terrain, factor: int) -> Terrain:
+    """The terrain's height and albedo averaged onto pixels ``factor`` times larger (same extent and truth)."""
+    height = _area_resize(terrain.height, factor)
+    res = terrain.res_m * terrain.height.shape[1] / height.shape[1]
+    return dataclasses.replace(terrain, height=height, albedo=_area_resize(terrain.albedo, factor), res_m=res)

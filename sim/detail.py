@@ -31,7 +31,7 @@ class SurfaceDetail:
 
     def __init__(self, dem_res_m: float, seed: int, config: DetailConfig = DetailConfig()):
         rng = np.random.default_rng(seed)
-        self.patches: list[tuple[float, np.ndarray, np.ndarray]] = []
+        self.patches: list[tuple[float, np.ndarray]] = []   # (resolution, 2-channel slopes east / north)
         upper = 2.0 * dem_res_m
         for res in sorted(config.patch_res_m, reverse=True):
             if res >= dem_res_m:
@@ -39,19 +39,21 @@ class SurfaceDetail:
             height = fbm_field((config.patch_px, config.patch_px), res, config.hurst,
                                config.patch_px * res, rng) * np.float32(config.roughness_m)
             sx, sy = _band_slopes(height, res, upper)
-            self.patches.append((res, sx, sy))
+            self.patches.append((res, cv2.merge([sx, sy])))
             upper = 2.0 * res          # the next, finer patch starts at this one's Nyquist wavelength
 
     def slopes(self, x_m: np.ndarray, y_m: np.ndarray, pixel_m: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
         """Summed detail slopes at map points; patches finer than the local ``pixel_m`` footprint are faded out."""
         sx = np.zeros(np.shape(x_m), np.float32)
         sy = np.zeros(np.shape(x_m), np.float32)
-        for res, px, py in self.patches:
-            u = (np.asarray(x_m) / res).astype(np.float32)
-            v = (-np.asarray(y_m) / res).astype(np.float32)
+        x, y = np.asarray(x_m), np.asarray(y_m)
+        for res, slopes in self.patches:
+            u = (x / res).astype(np.float32)
+            v = (-y / res).astype(np.float32)
             weight = np.clip(2.0 - np.asarray(pixel_m, np.float32) / np.float32(4.0 * res), 0.0, 1.0)
-            sx += weight * cv2.remap(px, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
-            sy += weight * cv2.remap(py, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+            sampled = cv2.remap(slopes, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+            sx += weight * sampled[..., 0]
+            sy += weight * sampled[..., 1]
         return sx, sy
 
 

@@ -29,7 +29,7 @@ def exposure_for(radiance: np.ndarray, percentile: float = 99.7, headroom: float
     return max(float(np.percentile(radiance, percentile)) * headroom, 1e-6)
 
 
-def nac_image(radiance: np.ndarray, seed: int, psf_sigma_px: float = 0.7, noise: SensorNoise = SensorNoise(),
+def nac_image(radiance: np.ndarray, seed: int, psf_sigma_px: float = 0.5, noise: SensorNoise = SensorNoise(),
               bits: int = 8, exposure: float | None = None) -> np.ndarray:
     """Sensor model: Gaussian PSF (sigma in output pixels), shot + read noise, quantisation to ``bits``.
 

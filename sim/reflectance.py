@@ -93,11 +93,10 @@ def _roughness(mu0: np.ndarray, mu: np.ndarray, cos_g: np.ndarray, theta_bar: fl
     chi = float(1.0 / np.sqrt(1.0 + np.pi * tan_t ** 2))
     sin_i, sin_e = np.sqrt(1.0 - mu0 ** 2), np.sqrt(1.0 - mu ** 2)
     denom = sin_i * sin_e
-    cos_psi = np.where(denom > _EPS, (cos_g - mu0 * mu) / np.maximum(denom, _EPS), 1.0)
-    psi = np.arccos(np.clip(cos_psi, -1.0, 1.0))
-    cos_psi = np.cos(psi)
-    sin2_half = np.sin(0.5 * psi) ** 2
-    f = np.exp(-2.0 * np.tan(np.minimum(0.5 * psi, np.pi / 2 - 1e-6)))
+    cos_psi = np.clip(np.where(denom > _EPS, (cos_g - mu0 * mu) / np.maximum(denom, _EPS), 1.0), -1.0, 1.0)
+    psi = np.arccos(cos_psi)                           # azimuth between the incidence and emission planes
+    sin2_half = 0.5 * (1.0 - cos_psi)                  # sin^2(psi / 2), tan(psi / 2) without more trig calls
+    f = np.exp(-2.0 * np.sqrt(sin2_half / np.maximum(1.0 - sin2_half, _EPS)))
 
     tan_i = np.maximum(sin_i / mu0, _EPS)
     tan_e = np.maximum(sin_e / mu, _EPS)

@@ -11,6 +11,7 @@ import numpy as np
 from sim.reflectance import HapkeParams, reflectance
 
 _CHUNK_ROWS = 512
+FILL_LIGHT = 0.08   # terrain-scattered light in shadows, fraction of level-ground I/F (matches NAC shadow levels)
 
 
 def check_sun(sun_azimuth_deg: float, sun_incidence_deg: float) -> None:
@@ -25,6 +26,12 @@ def sun_vector(sun_azimuth_deg: float, sun_incidence_deg: float) -> np.ndarray:
     """Unit vector towards the sun in the map frame (x east, y north, z up)."""
     az, inc = np.radians(sun_azimuth_deg), np.radians(sun_incidence_deg)
     return np.array([np.sin(az) * np.sin(inc), np.cos(az) * np.sin(inc), np.cos(inc)])
+
+
+def level_ground(model: str, sun_incidence_deg: float, params: HapkeParams | None = None) -> float:
+    """I/F of level ground under this sun seen from the zenith (the scale of fill light and exposures)."""
+    mu0 = float(np.cos(np.radians(sun_incidence_deg)))
+    return float(reflectance(model, np.float32(mu0), np.float32(1.0), np.float32(mu0), params))
 
 
 def surface_normals(height: np.ndarray, res_m: float) -> np.ndarray:
@@ -67,11 +74,12 @@ def cast_shadows(height: np.ndarray, res_m: float, sun_azimuth_deg: float, sun_i
 
 def render_ortho(height: np.ndarray, res_m: float, sun_azimuth_deg: float, sun_incidence_deg: float,
                  model: str = "hapke", albedo: np.ndarray | None = None, shadows: bool = True,
-                 params: HapkeParams | None = None) -> np.ndarray:
+                 params: HapkeParams | None = None, fill: float = FILL_LIGHT) -> np.ndarray:
     """Nadir-view radiance factor I/F (float32 (H, W), clipped to [0, 1]) of a height field (m, res ``res_m``).
 
     ``albedo`` multiplies the result (mean ~1); ``shadows`` adds cast shadows by marching towards the sun;
-    ``model`` is "hapke", "lambert" or "lunar_lambert" (see sim.reflectance).
+    ``model`` is "hapke", "lambert" or "lunar_lambert" (see sim.reflectance); ``fill`` adds light scattered by
+    the surrounding terrain into shadows, as a fraction of the I/F of level ground (0 for pure direct light).
     """
     check_sun(sun_azimuth_deg, sun_incidence_deg)
     height = np.asarray(height)
@@ -88,8 +96,10 @@ def render_ortho(height: np.ndarray, res_m: float, sun_azimuth_deg: float, sun_i
         n = surface_normals(height[a:b], res_m)[:, r0 - a: r0 - a + (r1 - r0)]
         mu0 = np.tensordot(sun, n, axes=1)
         out[r0:r1] = reflectance(model, mu0, n[2], np.full_like(mu0, sun[2]), params)
-    if albedo is not None:
-        out *= albedo
     if shadows:
         out *= cast_shadows(height, res_m, sun_azimuth_deg, sun_incidence_deg)
+    if fill > 0:
+        out += np.float32(fill * level_ground(model, sun_incidence_deg, params))
+    if albedo is not None:
+        out *= albedo
     return np.clip(out, 0.0, 1.0)

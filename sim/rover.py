@@ -67,6 +67,7 @@ class StereoConfig:
     mast_forward_m: float = 0.0        # camera centres ahead of the rover reference point
     tilt_deg: float = 10.0             # optical axes pitched down from the horizontal
     max_range_m: float = 100.0         # terrain beyond this shows as sky
+    shadow_margin_m: float = 30.0      # terrain this far around the view casts shadows into it
     psf_sigma_px: float = 0.6
     noise: SensorNoise = SensorNoise(full_well_e=20000.0, read_noise_e=30.0)
     exposure_percentile: float = 99.5  # auto-exposure: this percentile of the left image just below saturation
@@ -126,20 +127,30 @@ def _surface_detail(dem_res_m: float, terrain_seed: int) -> SurfaceDetail:
     return SurfaceDetail(dem_res_m, seed=terrain_seed + 7919)
 
 
-def local_shading(terrain: Terrain, x: float, y: float, radius_m: float, sun_azimuth_deg: float,
+def local_shading(terrain: Terrain, bbox_m: tuple[float, float, float, float], sun_azimuth_deg: float,
                   sun_incidence_deg: float, params: HapkeParams | None = None) -> ShadingField:
-    """ShadingField on the terrain window of ``radius_m`` around (x, y) (map metres), with sub-DEM detail."""
-    col, row = terrain.map_to_pixel(x, y)
-    r_px = int(np.ceil(radius_m / terrain.res_m))
+    """ShadingField on the terrain window ``bbox_m`` = (xmin, ymin, xmax, ymax) in map metres, with sub-DEM detail."""
+    xmin, ymin, xmax, ymax = bbox_m
+    c0, r0 = terrain.map_to_pixel(xmin, ymax)
+    c1, r1 = terrain.map_to_pixel(xmax, ymin)
     h, w = terrain.height.shape
-    r0, r1 = max(0, int(row) - r_px), min(h, int(row) + r_px + 1)
-    c0, c1 = max(0, int(col) - r_px), min(w, int(col) + r_px + 1)
+    r0, r1 = max(0, int(np.floor(r0))), min(h, int(np.ceil(r1)) + 1)
+    c0, c1 = max(0, int(np.floor(c0))), min(w, int(np.ceil(c1)) + 1)
     if r1 - r0 < 2 or c1 - c0 < 2:
-        raise ValueError(f"pose ({x:.1f}, {y:.1f}) m is outside the terrain {terrain.bounds_m}")
+        raise ValueError(f"view window {tuple(round(v, 1) for v in bbox_m)} m is outside the terrain {terrain.bounds_m}")
     return ShadingField(terrain.height[r0:r1, c0:c1], terrain.res_m, terrain.x_west_m + c0 * terrain.res_m,
                         terrain.y_north_m - r0 * terrain.res_m, terrain.albedo[r0:r1, c0:c1],
                         sun_azimuth_deg, sun_incidence_deg, params=params,
                         detail=_surface_detail(terrain.res_m, terrain.seed))
+
+
+def _view_bbox(pose: PoseLike, config: StereoConfig, margin_m: float) -> tuple[float, float, float, float]:
+    """Map-frame box holding everything the stereo cameras can see, grown by ``margin_m`` (casters of shadows)."""
+    half = np.radians(0.5 * config.hfov_deg) * 1.3 + 0.05       # corner rays of the pitched camera spread wider
+    angles = pose.heading + np.linspace(-half, half, 9)
+    xs = np.concatenate([[pose.x], pose.x + config.max_range_m * np.cos(angles)])
+    ys = np.concatenate([[pose.y], pose.y + config.max_range_m * np.sin(angles)])
+    return xs.min() - margin_m, ys.min() - margin_m, xs.max() + margin_m, ys.max() + margin_m
 
 
 def stereo_pair(terrain: Terrain, pose: PoseLike, config: StereoConfig = StereoConfig(),
@@ -150,7 +161,7 @@ def stereo_pair(terrain: Terrain, pose: PoseLike, config: StereoConfig = StereoC
     calib: ``K`` (3x3), ``baseline_m``, ``width``, ``height``, and per camera ``R_rover_cam`` (columns = camera
     axes in the rover frame) and ``t_rover_cam`` (camera centre in the rover frame, m).
     """
-    shading = local_shading(terrain, pose.x, pose.y, config.max_range_m + 20.0, sun_azimuth_deg,
+    shading = local_shading(terrain, _view_bbox(pose, config, config.shadow_margin_m), sun_azimuth_deg,
                             sun_incidence_deg, params)
     r_rover_cam = _level_axes() @ _pitch_down(np.radians(config.tilt_deg))
     calib = {"K": config.K.tolist(), "baseline_m": config.baseline_m, "width": config.width_px,
@@ -193,12 +204,13 @@ def _render_camera(terrain: Terrain, shading: ShadingField, pose: PoseLike, t_ro
     tan_e = -yc[None, :] / horiz[:, None]                   # (columns, rows)
     step = config.march_step_m or 0.5 * terrain.res_m
     d = march_distances(0.2, config.max_range_m, step)
-    d_hit = column_hits(terrain, cam_xy[0], cam_xy[1], z0, azimuth, tan_e, d).T       # (rows, columns)
+    d_hit = column_hits(terrain, cam_xy[0], cam_xy[1], z0, azimuth, tan_e, d).T.astype(np.float32)  # (rows, cols)
     sky = ~np.isfinite(d_hit)
-    d_hit = np.where(sky, 1.0, d_hit)
-    cos_a, sin_a = np.cos(azimuth)[None, :], np.sin(azimuth)[None, :]
-    x_hit, y_hit = cam_xy[0] + d_hit * cos_a, cam_xy[1] + d_hit * sin_a
-    dz = d_hit * tan_e.T
+    d_hit[sky] = 1.0
+    cos_a, sin_a = np.cos(azimuth).astype(np.float32)[None, :], np.sin(azimuth).astype(np.float32)[None, :]
+    x_hit = np.float32(cam_xy[0]) + d_hit * cos_a
+    y_hit = np.float32(cam_xy[1]) + d_hit * sin_a
+    dz = d_hit * tan_e.T.astype(np.float32)
     rng_m = np.sqrt(d_hit * d_hit + dz * dz)
     to_cam = np.stack([-d_hit * cos_a, -d_hit * sin_a, -dz], axis=-1) / rng_m[..., None]
     virtual = shading.radiance(x_hit, y_hit, to_cam, rng_m / f)

@@ -15,6 +15,7 @@ import pandas as pd
 from affine import Affine
 from rasterio.transform import from_origin
 from scipy.ndimage import map_coordinates
+from tqdm import tqdm
 
 from sim.craters import RHO_MAX, Morphology, ProfileBank, stamp_boulder, stamp_crater
 from sim.fractal import fbm_field
@@ -37,12 +38,12 @@ class TerrainConfig:
     morphology: Morphology = field(default_factory=Morphology)
     crater_min_px: float = 5.0          # smallest crater drawn, in pixels
     crater_max_m: float | None = None   # largest crater; default: 0.4 * size_m
-    degradation_gamma: float = 0.6      # degradation = age ** gamma (age uniform in [0, 1], 1 = oldest)
+    degradation_gamma: float = 0.35     # degradation = age ** gamma (age uniform in [0, 1], 1 = oldest)
     roughness_m: float = 0.07           # Allan deviation of the background at a 1 m lag
     roughness_post_fraction: float = 0.6  # share of the roughness laid after the craters (regolith on crater walls)
     hurst: float = 0.8                  # Hurst exponent of the background roughness
-    roughness_corner_m: float = 150.0   # wavelength above which the roughness spectrum flattens
-    albedo_variation: float = 0.06      # relative RMS of the large-scale albedo field
+    roughness_corner_m: float = 300.0   # wavelength above which the roughness spectrum flattens
+    albedo_variation: float = 0.10      # relative RMS of the large-scale albedo field
     boulder_density_per_km2: float = 200.0  # background boulders with D > 1 m per km^2
     boulder_slope: float = 3.0          # cumulative size-frequency slope of boulders
     boulder_crater_min_m: float = 20.0  # fresh craters above this shed boulders on their rims
@@ -136,7 +137,9 @@ class Terrain:
 def make_terrain(config: TerrainConfig = TerrainConfig(), seed: int = 0) -> Terrain:
     """Generate a site: fractal background, time-ordered craters from ``config.sfd``, boulders, slope.
 
-    Deterministic for (config, seed). A 200 m site at 0.5 m/px takes ~0.1 s; 1 km at 0.2 m/px well under a minute.
+    The truth table holds each crater as formed; younger craters overprint some older ones (as on the Moon), so
+    the DEM of an old crater can differ from its row. Deterministic for (config, seed). A 200 m site at 0.5 m/px
+    takes ~0.2 s; 1 km at 0.2 m/px ~30-50 s on the shared 2-core machine.
     """
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
@@ -154,7 +157,9 @@ def make_terrain(config: TerrainConfig = TerrainConfig(), seed: int = 0) -> Terr
     rows = (y_north - craters["y_m"].to_numpy()) / res - 0.5
     floors = config.morphology.floor_fraction(craters["diameter_m"].to_numpy())
     boost = config.morphology.albedo_boost * (1.0 - craters["degradation"].to_numpy()) ** 2
-    for k, crater in enumerate(craters.itertuples(index=False)):
+    progress = tqdm(craters.itertuples(index=False), total=len(craters), desc="craters", unit="crater",
+                    disable=len(craters) < 20000, mininterval=2.0)
+    for k, crater in enumerate(progress):
         stamp_crater(height, albedo, bank, cols[k], rows[k], crater.diameter_m / res,
                      crater.depth_m / res, crater.rim_height_m / res, crater.degradation, floors[k], boost[k])
     boulders = _sample_boulders(config, craters, rng)

@@ -63,7 +63,7 @@ def detect_image_craters(image: np.ndarray, sun_azimuth_deg: float | None = None
     Sun azimuth in degrees clockwise from north towards the sun, incidence in degrees from the
     zenith; each is estimated from the image when None.
     """
-    rel = relative_radiance(image, source)
+    rel = relative_radiance(image, source, background_px=config.shading.background_px)
     if sun_azimuth_deg is None:
         sun_azimuth_deg = estimate_sun_azimuth(image, config.shading)
         LOG.info("%s: estimated sun azimuth %.1f deg", source, sun_azimuth_deg)

@@ -125,10 +125,10 @@ def make_eval_terrain(config: EvalTerrainConfig | None = None, seed: int = 0) ->
         depth = config.depth_ratio_fresh * diameter * config.res_m
         patch = crater_relief(radius, depth, config.rim_ratio * depth, degradation * config.max_diffusion * radius)
         half = patch.shape[0] // 2
-        ic, ir = int(round(col)), int(round(row))
+        # integer placement: the centre is the centre of the pixel containing (col, row)
+        ic, ir = int(col), int(row)
         r0, c0 = max(ir - half, 0), max(ic - half, 0)
         r1, c1 = min(ir + half + 1, n), min(ic + half + 1, n)
-        # integer placement: the centre is the pixel centre nearest (col, row)
         height[r0:r1, c0:c1] += patch[r0 - ir + half:r1 - ir + half, c0 - ic + half:c1 - ic + half]
         crest_diameter, crest_depth = _measured_rim(patch, radius)
         rows.append({"col_px": float(ic), "row_px": float(ir), "diameter_px": crest_diameter,

@@ -2,9 +2,10 @@
 
 Each input table has at least ``image_col_px, image_row_px, image_diameter_px, confidence`` in one
 pixel frame, plus any per-detector measurement columns. Detections of different detectors whose
-circles overlap (IoU >= ``iou``) are one crater: its geometry comes from the most precise detector
-present (``geometry_priority``), its confidence is the noisy-OR of the detectors' best confidences
-(independent agreement raises it), and ``detector`` lists the agreeing detectors ("cnn+dem").
+circles overlap (IoU >= ``iou``) are one crater: its geometry comes from the member with the
+smallest relative diameter sigma (``default_sigma_diameter`` where a detector gives none), its
+confidence is the noisy-OR of the detectors' best confidences (independent agreement raises it),
+and ``detector`` lists the agreeing detectors ("cnn+dem").
 """
 from __future__ import annotations
 
@@ -27,12 +28,14 @@ class FusionConfig:
     """Fusion parameters.
 
     iou: circle IoU above which detections are the same crater (0.3).
-    geometry_priority: detectors in order of geometric precision; the first present gives the circle
-        (rim-fitted DEM first, then the CNN, then shadows).
+    default_sigma_diameter: relative diameter sigma of detections without one (the CNN), 0.08.
+    solo_min_confidence: when a CNN table is given, craters found by one classical detector alone
+        (no agreement) are kept only from this confidence (0.5; not tuned against CNN output yet).
     """
 
     iou: float = 0.3
-    geometry_priority: tuple[str, ...] = ("dem", "cnn", "shadow")
+    default_sigma_diameter: float = 0.08
+    solo_min_confidence: float = 0.5
 
 
 def fuse(tables: dict[str, pd.DataFrame], config: FusionConfig = FusionConfig()) -> pd.DataFrame:
@@ -50,11 +53,13 @@ def fuse(tables: dict[str, pd.DataFrame], config: FusionConfig = FusionConfig())
         return pd.DataFrame(columns=columns)
     all_det = pd.concat(frames, ignore_index=True)
     names = all_det["detector"].to_numpy()
-    rank = pd.Series(names).map({n: i for i, n in enumerate(config.geometry_priority)})
-    rank = rank.fillna(len(config.geometry_priority)).to_numpy(float)
     confidence = np.clip(all_det["confidence"].to_numpy(float), 0.0, 1.0)
-    # group around the most precise detector first, then the most confident
-    groups = nms_groups(all_det[CIRCLE_COLUMNS].to_numpy(float), -rank + 0.5 * confidence, config.iou)
+    groups = nms_groups(all_det[CIRCLE_COLUMNS].to_numpy(float), confidence, config.iou)
+    diameter = all_det["image_diameter_px"].to_numpy(float)
+    sigma = all_det.get("sigma_diameter_px", pd.Series(np.nan, index=all_det.index)).to_numpy(float) / diameter
+    sigma = np.where(np.isfinite(sigma), sigma, config.default_sigma_diameter)
+    # each group's geometry comes from its most precise member (first in the group on ties)
+    groups = [g[np.argsort(sigma[g], kind="stable")] for g in groups]
     geometry = [c for c in GEOMETRY_COLUMNS if c in all_det.columns]
     extra = [c for c in all_det.columns if c not in geometry + ["confidence", "detector"]]
     first = np.array([g[0] for g in groups], dtype=int)
@@ -80,4 +85,7 @@ def fuse(tables: dict[str, pd.DataFrame], config: FusionConfig = FusionConfig())
     out["detector"] = labels
     for c in extra:
         out[c] = extra_out[c]
+    if "cnn" in tables and len(tables["cnn"]):
+        solo = ~out["detector"].str.contains("+", regex=False) & (out["detector"] != "cnn")
+        out = out[~solo | (out["confidence"] >= config.solo_min_confidence)].reset_index(drop=True)
     return out

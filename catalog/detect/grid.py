@@ -59,7 +59,7 @@ class PixelGrid:
         crs = CRS.from_user_input(crs)
         rows = np.arange(shape[0]) + 0.5
         mid_col = shape[1] / 2.0
-        xs, ys = transform * (np.full_like(rows, mid_col), rows)
+        xs, ys = transform @ (np.full_like(rows, mid_col), rows)
         if crs.is_geographic:
             lon, lat = np.asarray(xs, float), np.asarray(ys, float)
             height_m = np.radians(abs(transform.e)) * MOON_RADIUS_M * np.ones_like(rows)
@@ -72,7 +72,7 @@ class PixelGrid:
             width_m = abs(transform.a) / np.asarray(factors.parallel_scale)
             # a global grid: its left and right edges meet, half-way across is 180 degrees away
             row_mid = shape[0] / 2.0
-            edge_x, edge_y = transform * (np.array([0.0, shape[1] / 2.0, shape[1]]), np.full(3, row_mid))
+            edge_x, edge_y = transform @ (np.array([0.0, shape[1] / 2.0, shape[1]]), np.full(3, row_mid))
             edge_lon = map_to_lonlat(crs, edge_x, edge_y)[0]
             wraps = bool(_angle_close(edge_lon[2], edge_lon[0]) and _angle_close(edge_lon[1], edge_lon[0] + 180.0))
         resolution = float(np.median(height_m))
@@ -92,7 +92,7 @@ class PixelGrid:
 
     def to_map(self, col: np.ndarray, row: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pixel centres (col, row; integers = pixel centres) -> map coordinates of the CRS."""
-        x, y = self.transform * (np.asarray(col, float) + 0.5, np.asarray(row, float) + 0.5)
+        x, y = self.transform @ (np.asarray(col, float) + 0.5, np.asarray(row, float) + 0.5)
         return np.asarray(x, float), np.asarray(y, float)
 
     def to_lonlat(self, col: np.ndarray, row: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

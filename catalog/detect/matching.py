@@ -1,7 +1,8 @@
 """Matching detected craters to true craters, and the scores built on the matches.
 
 All quantities are in one raster's pixel frame: ``col, row`` centre and diameter ``D`` in
-pixels (any common unit works as long as the floors are given in it).
+pixels (any common unit works as long as the floors are given in it). For curved frames (a global
+DEM) the circle rule also takes 3-D centres ``x, y, z, D`` (e.g. on a sphere scaled to pixels).
 
 Rule ``"circle"`` (the project's acceptance rule): a detection matches an unmatched true
 crater when the centre offset is <= ``tol * D_true`` and ``|D_det - D_true| <= tol * D_true``,
@@ -70,9 +71,10 @@ def _as_circles(array: np.ndarray, name: str) -> np.ndarray:
     out = np.asarray(array, dtype=float)
     if out.size == 0:
         return np.zeros((0, 3))
-    if out.ndim != 2 or out.shape[1] != 3:
-        raise ValueError(f"{name}: expected an (n, 3) array of col, row, diameter, got shape {out.shape}")
-    if not np.all(np.isfinite(out)) or np.any(out[:, 2] <= 0):
+    if out.ndim != 2 or out.shape[1] not in (3, 4):
+        raise ValueError(f"{name}: expected an (n, 3) array of col, row, diameter (or (n, 4) with 3-D centres), "
+                         f"got shape {out.shape}")
+    if not np.all(np.isfinite(out)) or np.any(out[:, -1] <= 0):
         raise ValueError(f"{name}: centres must be finite and diameters positive")
     return out
 
@@ -91,9 +93,9 @@ def _candidate_cost(det: np.ndarray, truth: np.ndarray, config: MatchConfig) -> 
     if config.rule == "box":
         iou = _box_iou(det, truth)
         return np.where(iou >= config.min_iou, 1.0 - iou, np.inf)
-    tolerance = np.maximum(config.tol * truth[:, 2], config.floor_px)
-    offset = np.hypot(truth[:, 0] - det[0], truth[:, 1] - det[1])
-    d_diam = np.abs(truth[:, 2] - det[2])
+    tolerance = np.maximum(config.tol * truth[:, -1], config.floor_px)
+    offset = np.linalg.norm(truth[:, :-1] - det[:-1], axis=1)
+    d_diam = np.abs(truth[:, -1] - det[-1])
     ok = (offset <= tolerance) & (d_diam <= tolerance)
     return np.where(ok, (offset + d_diam) / tolerance, np.inf)
 
@@ -118,15 +120,19 @@ def match_detections(det: np.ndarray, confidence: np.ndarray, truth: np.ndarray,
     config = config or MatchConfig()
     det = _as_circles(det, "det")
     truth = _as_circles(truth, "truth")
+    if det.shape[0] and truth.shape[0] and det.shape[1] != truth.shape[1]:
+        raise ValueError(f"truth: centre dimensions differ from det ({truth.shape[1]} vs {det.shape[1]} columns)")
+    if config.rule == "box" and max(det.shape[1], truth.shape[1]) != 3:
+        raise ValueError("det: the box rule needs 2-D centres (n, 3)")
     confidence = np.asarray(confidence, dtype=float).reshape(-1)
     if confidence.shape[0] != det.shape[0]:
         raise ValueError(f"confidence: expected {det.shape[0]} values, got {confidence.shape[0]}")
     det_truth_index = np.full(det.shape[0], -1, dtype=int)
     truth_matched = np.zeros(truth.shape[0], dtype=bool)
     if det.shape[0] and truth.shape[0]:
-        tree = cKDTree(truth[:, :2])
+        tree = cKDTree(truth[:, :-1])
         for i in np.argsort(-confidence, kind="stable"):
-            candidates = np.asarray(tree.query_ball_point(det[i, :2], _search_radius(det[i, 2], config)), dtype=int)
+            candidates = np.asarray(tree.query_ball_point(det[i, :-1], _search_radius(det[i, -1], config)), dtype=int)
             candidates = candidates[~truth_matched[candidates]]
             if candidates.size == 0:
                 continue
@@ -182,6 +188,7 @@ def matched_errors(det: np.ndarray, truth: np.ndarray, result: MatchResult) -> p
     det_index = np.flatnonzero(result.det_tp)
     truth_index = result.det_truth_index[det_index]
     d, t = det[det_index], truth[truth_index]
-    offset = np.hypot(d[:, 0] - t[:, 0], d[:, 1] - t[:, 1])
+    offset = np.linalg.norm(d[:, :-1] - t[:, :-1], axis=1)
     return pd.DataFrame({"det_index": det_index, "truth_index": truth_index, "centre_offset_px": offset,
-                         "centre_offset_rel": offset / t[:, 2], "diameter_error_rel": (d[:, 2] - t[:, 2]) / t[:, 2]})
+                         "centre_offset_rel": offset / t[:, -1],
+                         "diameter_error_rel": (d[:, -1] - t[:, -1]) / t[:, -1]})

@@ -44,7 +44,7 @@ def dtm_depths(height_px: np.ndarray | list[np.ndarray], circles: np.ndarray, co
     """Rim-crest-to-floor depths at fixed circles ``(k, 3: col, row, diameter)`` on a DTM in pixel units.
 
     The rim is searched around the given diameter (``config.rim`` window); sigma combines the rim
-    height scatter and half the spread between rim heights and floor percentile noise.
+    height scatter (:attr:`RimFit.sigma_depth`) with a 5 % shape term.
     """
     circles = np.asarray(circles, float).reshape(-1, 3)
     if circles.shape[0] == 0:

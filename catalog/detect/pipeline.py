@@ -95,7 +95,7 @@ def _detect_dem(dem: np.ndarray, grid: PixelGrid, config: DetectConfig) -> pd.Da
     pad = int(round(config.wrap_pad_fraction * height.shape[1])) if grid.wraps else 0
     if pad:
         height = np.pad(height, ((0, 0), (pad, pad)), mode="wrap")
-    found = detect_dem_craters(height, config.dem, x_scale=x_scale, source="dem")
+    found = detect_dem_craters(height, config.dem, x_scale=x_scale, source="dem", resolution_m=grid.resolution_m)
     if pad:
         found["image_col_px"] -= pad
         inside = (found["image_col_px"] >= -0.5) & (found["image_col_px"] < grid.shape[1] - 0.5)
@@ -105,7 +105,7 @@ def _detect_dem(dem: np.ndarray, grid: PixelGrid, config: DetectConfig) -> pd.Da
 
 def _measure_depths(fused: pd.DataFrame, dem: np.ndarray | None, grid: PixelGrid, incidence: float | None,
                     incidence_known: bool, config: DetectConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Depth and sigma (pixel units): from the DTM where one is given and fits, else from shadows."""
+    """Depth and sigma (pixel units): from the DTM or from the shadow, whichever has the smaller sigma."""
     depth = np.full(len(fused), np.nan)
     sigma = np.full(len(fused), np.nan)
     if dem is not None and len(fused):
@@ -118,7 +118,7 @@ def _measure_depths(fused: pd.DataFrame, dem: np.ndarray | None, grid: PixelGrid
         from_shadow = shadow_depths(fused["image_diameter_px"].to_numpy(float),
                                     fused["shadow_length_px"].to_numpy(float), incidence, incidence_known,
                                     config.measure)
-        use = ~np.isfinite(depth) & np.isfinite(from_shadow.depth_px)
+        use = np.isfinite(from_shadow.depth_px) & ~(sigma <= from_shadow.sigma_px)
         depth[use], sigma[use] = from_shadow.depth_px[use], from_shadow.sigma_px[use]
     return depth, sigma
 

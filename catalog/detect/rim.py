@@ -28,7 +28,7 @@ class RimConfig:
     r_inner / r_outer: rim search window of the first fit, fraction of the guessed radius (0.5 / 1.6).
     refine_inner / refine_outer: narrower window of the later fits, around the previous fit (0.75 / 1.3).
     floor_radius: the floor is the radial profile's minimum within this fraction of the radius (0.3).
-    level_radius_px: the sampling pyramid level is the coarsest where the radius spans >= this (10).
+    level_radius_px: the sampling pyramid level is the coarsest where the radius spans >= this (16).
     min_valid_fraction: rays with an interior maximum needed to accept a fit (0.4).
     max_shift: largest accepted centre shift and relative radius change versus the guess (0.5).
     iterations: fits, each re-centred on the previous one (2).
@@ -41,7 +41,7 @@ class RimConfig:
     refine_inner: float = 0.75
     refine_outer: float = 1.3
     floor_radius: float = 0.3
-    level_radius_px: float = 10.0
+    level_radius_px: float = 16.0
     min_valid_fraction: float = 0.4
     max_shift: float = 0.5
     iterations: int = 2
@@ -53,6 +53,8 @@ class RimFit:
 
     ok: fit accepted. valid_fraction: share of rays with a rim maximum. residual_px: RMS rim
     distance from the circle. rim_height / floor_height / depth: height units of the input.
+    sigma_depth: spread of the rim heights, a conservative single-sample height noise (the floor is one
+    sample of the same surface).
     """
 
     col: np.ndarray
@@ -180,7 +182,7 @@ def _fit_once_unguarded(levels: list[np.ndarray], circles: np.ndarray, config: R
                   rim_height=rim_height, floor_height=floor_height, depth=depth, valid_fraction=valid_fraction,
                   residual_px=residual, sigma_centre_px=sigma_r * np.sqrt(2.0 / np.maximum(n_used, 1.0)),
                   sigma_diameter_px=2.0 * sigma_r / np.sqrt(np.maximum(n_used, 1.0)),
-                  sigma_depth=rim_spread / np.sqrt(np.maximum(n_used, 1.0)), ok=ok)
+                  sigma_depth=rim_spread, ok=ok)
 
 
 def fit_rims(height: np.ndarray | list[np.ndarray], circles: np.ndarray, config: RimConfig = RimConfig(),

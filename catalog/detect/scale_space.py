@@ -8,6 +8,7 @@ sigma / x_scale so that the kernels are circular on the ground.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -22,6 +23,9 @@ class ScaleSpaceConfig:
     scales_per_octave: DoG scales per octave (3).
     sigma_per_diameter: DoG scale of the peak response per crater diameter (0.22).
     min_response: smallest DoG peak kept, as a fraction of the diameter in height units (0.006).
+    noise_sigmas: a peak must also exceed this many robust standard deviations (1.4826 MAD) of its
+        DoG image, the scale's noise floor, so noisy DTMs do not turn into pits (3.0).
+    noise_sample_step: the MAD is computed on every n-th pixel in each axis (4).
     """
 
     d_min_px: float = 8.0
@@ -29,6 +33,8 @@ class ScaleSpaceConfig:
     scales_per_octave: int = 3
     sigma_per_diameter: float = 0.22
     min_response: float = 0.006
+    noise_sigmas: float = 3.0
+    noise_sample_step: int = 4
 
 
 def blur(image: np.ndarray, sigma: float, x_scale: np.ndarray | None = None) -> np.ndarray:
@@ -49,11 +55,9 @@ def blur(image: np.ndarray, sigma: float, x_scale: np.ndarray | None = None) -> 
     return out
 
 
-def _level_x_scale(x_scale: np.ndarray | None, n_rows: int, level: int) -> np.ndarray | None:
-    if x_scale is None:
-        return None
-    centres = np.arange(n_rows) * 2.0 ** level  # pyrDown keeps pixel 2i of the finer level
-    return np.interp(centres, np.arange(x_scale.size), x_scale)
+def _robust_sigma(values: np.ndarray) -> float:
+    """1.4826 x the median absolute deviation: the standard deviation of the bulk, ignoring craters."""
+    return 1.4826 * float(np.median(np.abs(values - np.median(values))))
 
 
 def pyramid(height: np.ndarray, n_levels: int) -> list[np.ndarray]:
@@ -67,24 +71,26 @@ def pyramid(height: np.ndarray, n_levels: int) -> list[np.ndarray]:
 
 
 def depression_candidates(height: np.ndarray, config: ScaleSpaceConfig = ScaleSpaceConfig(),
-                          x_scale: np.ndarray | None = None, valid: np.ndarray | None = None) -> np.ndarray:
+                          x_scale: np.ndarray | None = None, valid: np.ndarray | None = None,
+                          threshold_scale: Callable[[float], float] | None = None) -> np.ndarray:
     """Local maxima of the DoG over space and scale: ``(k, 4)`` col, row, diameter (px), response.
 
     ``height`` is a finite float raster (NaNs filled by the caller), in height units per pixel
     (the response threshold is relative to the diameter expressed in pixels, so pass heights in
     pixel units, i.e. metres / resolution). ``valid`` masks pixels where candidates may lie.
+    ``threshold_scale(diameter_px)`` multiplies ``min_response`` per scale (e.g. shallower large craters).
     """
     k = 2.0 ** (1.0 / config.scales_per_octave)
     # DoG j spans sigmas j and j + 1 (centre sigma0 k^(j + 1/2)); the first extremum scale (j = 1) is d_min
     sigma0 = config.sigma_per_diameter * config.d_min_px / k ** 1.5
     n_octaves = max(1, int(np.ceil(np.log2(config.d_max_px / config.d_min_px))))
-    levels = pyramid(height, n_octaves)
     kernel = np.ones((3, 3), np.uint8)
     out = []
-    for level, image in enumerate(levels):
-        xs = _level_x_scale(x_scale, image.shape[0], level)
+    xs = x_scale
+    base = blur(np.ascontiguousarray(height, dtype=np.float32), sigma0, xs)
+    for level in range(n_octaves):
         sigmas = sigma0 * k ** np.arange(config.scales_per_octave + 3)
-        blurred = [blur(image, sigmas[0], xs)]
+        blurred = [base]
         for s_prev, s_next in zip(sigmas[:-1], sigmas[1:]):  # incremental blurs: smaller kernels
             blurred.append(blur(blurred[-1], float(np.sqrt(s_next ** 2 - s_prev ** 2)), xs))
         scale = 2.0 ** level
@@ -94,7 +100,11 @@ def depression_candidates(height: np.ndarray, config: ScaleSpaceConfig = ScaleSp
             diameter_level = sigmas[j] * np.sqrt(k) / config.sigma_per_diameter  # DoG j: between sigmas j, j+1
             if diameter_level * scale > config.d_max_px * 1.2:
                 break
-            peak = (cur >= config.min_response * diameter_level) & (cur >= cv2.dilate(cur, kernel))
+            factor = 1.0 if threshold_scale is None else threshold_scale(diameter_level * scale)
+            threshold = max(config.min_response * factor * diameter_level,
+                            config.noise_sigmas * _robust_sigma(cur[::config.noise_sample_step,
+                                                                    ::config.noise_sample_step]))
+            peak = (cur >= threshold) & (cur >= cv2.dilate(cur, kernel))
             rows, cols = np.nonzero(peak)
             resp = cur[rows, cols]
             keep = (resp > prev[rows, cols]) & (resp >= nxt[rows, cols])
@@ -105,4 +115,9 @@ def depression_candidates(height: np.ndarray, config: ScaleSpaceConfig = ScaleSp
             out.append(np.column_stack([cols * scale, rows * scale, np.full(rows.size, diameter_level * scale),
                                         resp / diameter_level]))
             prev, cur = cur, nxt
+        # next octave (SIFT-style): the image blurred to 2 sigma0, every second pixel, is at sigma0 there
+        base = np.ascontiguousarray(blurred[config.scales_per_octave][::2, ::2])
+        xs = None if xs is None else xs[::2]
+        if min(base.shape) < 8:
+            break
     return np.concatenate(out) if out else np.zeros((0, 4))

@@ -27,32 +27,35 @@ class ScoredSet:
     truth: np.ndarray
     det_depth: np.ndarray
     truth_depth: np.ndarray
-    box_result: MatchResult
+    box_result: MatchResult | None
 
 
 def score_scene(det: np.ndarray, confidence: np.ndarray, truth: np.ndarray, truth_keep: np.ndarray,
                 det_keep: np.ndarray, det_depth: np.ndarray | None = None,
                 truth_depth: np.ndarray | None = None) -> ScoredSet:
     """Match all detections against all true craters, then restrict to the kept subsets (pixels)."""
-    det = np.asarray(det, float).reshape(-1, 3)
-    truth = np.asarray(truth, float).reshape(-1, 3)
+    det = np.asarray(det, float)
+    truth = np.asarray(truth, float)
     nan_det, nan_truth = np.full(len(det), np.nan), np.full(len(truth), np.nan)
     det_depth = nan_det if det_depth is None else np.asarray(det_depth, float)
     truth_depth = nan_truth if truth_depth is None else np.asarray(truth_depth, float)
-    restricted = []
-    for rule in ("circle", "box"):
-        full = match_detections(det, confidence, truth, MatchConfig(rule=rule))
-        matched_kept = np.where(full.det_tp, truth_keep[np.maximum(full.det_truth_index, 0)], False)
-        ignored = full.det_tp & ~matched_kept
-        d_sel = det_keep & ~ignored
-        remap = np.full(len(truth), -1)
-        remap[truth_keep] = np.arange(int(truth_keep.sum()))
-        index = np.where(full.det_tp, remap[np.maximum(full.det_truth_index, 0)], -1)[d_sel]
-        restricted.append((MatchResult(det_tp=index >= 0, det_truth_index=index,
-                                       truth_matched=full.truth_matched[truth_keep]), d_sel))
-    (result, d_sel), (box, _) = restricted
+    full = match_detections(det, confidence, truth, MatchConfig(rule="circle"))
+    result, d_sel = _restrict(full, truth_keep, det_keep)
+    box = None
+    if det.shape[-1] == 3:  # the box rule needs planar centres
+        box, _ = _restrict(match_detections(det, confidence, truth, MatchConfig(rule="box")), truth_keep, det_keep)
     return ScoredSet(result=result, det=det[d_sel], truth=truth[truth_keep], det_depth=det_depth[d_sel],
                      truth_depth=truth_depth[truth_keep], box_result=box)
+
+
+def _restrict(full: MatchResult, truth_keep: np.ndarray, det_keep: np.ndarray) -> tuple[MatchResult, np.ndarray]:
+    """The match restricted to kept truth and kept, not-ignored detections, and that detection mask."""
+    matched_kept = np.where(full.det_tp, truth_keep[np.maximum(full.det_truth_index, 0)], False)
+    d_sel = det_keep & ~(full.det_tp & ~matched_kept)
+    remap = np.full(truth_keep.size, -1)
+    remap[truth_keep] = np.arange(int(truth_keep.sum()))
+    index = np.where(full.det_tp, remap[np.maximum(full.det_truth_index, 0)], -1)[d_sel]
+    return MatchResult(det_tp=index >= 0, det_truth_index=index, truth_matched=full.truth_matched[truth_keep]), d_sel
 
 
 def _concat_results(scenes: list[ScoredSet], box: bool = False) -> tuple[MatchResult, np.ndarray, np.ndarray]:
@@ -68,26 +71,29 @@ def _concat_results(scenes: list[ScoredSet], box: bool = False) -> tuple[MatchRe
         truths.append(s.truth)
         offset += len(s.truth)
     cat = lambda parts, shape: np.concatenate(parts) if parts else np.zeros(shape)  # noqa: E731
+    width = scenes[0].det.shape[-1] if scenes else 3
     return (MatchResult(det_tp=cat(tps, 0).astype(bool), det_truth_index=cat(idx, 0).astype(int),
-                        truth_matched=cat(matched, 0).astype(bool)), cat(dets, (0, 3)), cat(truths, (0, 3)))
+                        truth_matched=cat(matched, 0).astype(bool)), cat(dets, (0, width)), cat(truths, (0, width)))
 
 
 def summarize(scenes: list[ScoredSet], bins: tuple[float, ...] = DIAMETER_BINS_PX) -> dict:
     """Overall P/R/F1 (circle and box rules), errors of matched craters, and a by-diameter table."""
     result, det, truth = _concat_results(scenes)
-    box, _, _ = _concat_results(scenes, box=True)
-    overall, box_scores = precision_recall_f1(result), precision_recall_f1(box)
+    overall = precision_recall_f1(result)
+    has_box = all(s.box_result is not None for s in scenes)
+    box_scores = precision_recall_f1(_concat_results(scenes, box=True)[0]) if has_box else None
     errors = matched_errors(det, truth, result)
     det_depth = np.concatenate([s.det_depth for s in scenes]) if scenes else np.zeros(0)
     truth_depth = np.concatenate([s.truth_depth for s in scenes]) if scenes else np.zeros(0)
     depth_rel = det_depth[errors["det_index"]] / truth_depth[errors["truth_index"]] - 1.0
     depth_rel = depth_rel[np.isfinite(depth_rel)]
-    table = scores_by_diameter(result, det[:, 2], truth[:, 2], np.asarray(bins, float))
+    table = scores_by_diameter(result, det[:, -1], truth[:, -1], np.asarray(bins, float))
     table = table[(table["n_truth"] > 0) | (table["n_det"] > 0)]
     return {
         "n_scenes": len(scenes), "n_truth": overall.n_truth, "n_det": overall.n_det, "n_tp": overall.n_tp,
         "precision": overall.precision, "recall": overall.recall, "f1": overall.f1,
-        "box_precision": box_scores.precision, "box_recall": box_scores.recall, "box_f1": box_scores.f1,
+        "box_precision": box_scores.precision if box_scores else None,
+        "box_recall": box_scores.recall if box_scores else None, "box_f1": box_scores.f1 if box_scores else None,
         "centre_error_rel_median": _median(errors["centre_offset_rel"]),
         "diameter_error_rel_median_abs": _median(np.abs(errors["diameter_error_rel"])),
         "diameter_error_rel_median": _median(errors["diameter_error_rel"]),

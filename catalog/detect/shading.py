@@ -32,6 +32,7 @@ class ShadingConfig:
     slope_prior: robust spread of relative radiance / tan(incidence) on cratered terrain (0.055),
         i.e. the typical slope along the sun; calibrated on eval_terrain tuning renders (seeds 0-9).
     incidence_range_deg: estimated incidences are clipped to this range (15, 87).
+    background_px: scale of the local brightness background that radiance is relative to (64 px).
     """
 
     cross_damping: float = 0.05
@@ -40,6 +41,7 @@ class ShadingConfig:
     shadow_level: float = -0.6
     slope_prior: float = 0.055
     incidence_range_deg: tuple[float, float] = (15.0, 87.0)
+    background_px: float = 64.0
 
 
 def sun_direction_px(sun_azimuth_deg: float) -> np.ndarray:
@@ -48,8 +50,12 @@ def sun_direction_px(sun_azimuth_deg: float) -> np.ndarray:
     return np.array([np.sin(az), -np.cos(az)])
 
 
-def relative_radiance(image: np.ndarray, source: str = "image") -> np.ndarray:
-    """``image / median - 1`` as float32; raises ``ValueError`` naming ``source`` for blank images."""
+def relative_radiance(image: np.ndarray, source: str = "image", background_px: float | None = None) -> np.ndarray:
+    """``image / background - 1`` as float32; raises ``ValueError`` naming ``source`` for blank images.
+
+    The background is the image median, or with ``background_px`` a Gaussian-smoothed image of that
+    scale (pixels), which removes albedo and regional-slope brightness variations.
+    """
     image = np.asarray(image, dtype=np.float32)
     finite = np.isfinite(image)
     if image.ndim != 2 or not finite.any():
@@ -57,7 +63,12 @@ def relative_radiance(image: np.ndarray, source: str = "image") -> np.ndarray:
     level = float(np.median(image[finite]))
     if level <= 0 or float(np.ptp(image[finite])) == 0.0:
         raise ValueError(f"{source}: image is blank (median {level}, no contrast)")
-    return np.where(finite, image / level - 1.0, 0.0).astype(np.float32)
+    filled = np.where(finite, image, level).astype(np.float32)
+    background = np.float32(level)
+    if background_px is not None:
+        background = np.maximum(cv2.GaussianBlur(filled, (0, 0), background_px, borderType=cv2.BORDER_REFLECT),
+                                np.float32(0.05 * level))
+    return np.where(finite, filled / background - 1.0, 0.0).astype(np.float32)
 
 
 def _frequencies(shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
@@ -74,7 +85,7 @@ def estimate_sun_azimuth(image: np.ndarray, config: ShadingConfig = ShadingConfi
     responds to slopes along the sun direction only); the 180-degree ambiguity is resolved by
     integrating both ways: craters are pits, so the right sense gives negatively skewed relief.
     """
-    rel = relative_radiance(image)
+    rel = relative_radiance(image, background_px=config.background_px)
     spectrum = scipy.fft.rfft2(rel, workers=-1)
     kx, ky = _frequencies(rel.shape)
     k = np.hypot(kx, ky)

@@ -37,6 +37,7 @@ class ShadowArcConfig:
     centre_shift: centre displacement away from the sun, fraction of the diameter (0.06), likewise.
     shadow_length_gain: true / thresholded shadow length (1.11): the mask misses the penumbral ends;
         likewise calibrated.
+    min_sigma_diameter: relative diameter sigma floor (0.08), the scatter of the calibrated gain.
     """
 
     shadow_level: float = -0.6
@@ -49,6 +50,7 @@ class ShadowArcConfig:
     diameter_gain: float = 1.38
     centre_shift: float = 0.06
     shadow_length_gain: float = 1.11
+    min_sigma_diameter: float = 0.08
 
 
 def _arc_fits(labels: np.ndarray, edge: np.ndarray, n_labels: int) -> tuple[np.ndarray, ...]:
@@ -98,7 +100,8 @@ def detect_shadow_arcs(rel: np.ndarray, sun_azimuth_deg: float,
     cx, cy, r, rms, n_edge = _arc_fits(labels, edge, n_labels)
     area = stats[:, cv2.CC_STAT_AREA]
     ok = (np.arange(n_labels) > 0) & (area >= config.min_area_px) & (n_edge >= config.min_arc_points)
-    ok &= np.isfinite(r) & (2 * r >= config.d_min_px) & (2 * r <= config.d_max_px)
+    rim_diameter = 2.0 * r * config.diameter_gain
+    ok &= np.isfinite(r) & (rim_diameter >= config.d_min_px) & (rim_diameter <= config.d_max_px)
     # the rim arc bends around a centre on the anti-sun side of the arc's mean point
     mx = np.bincount(labels[edge], np.nonzero(edge)[1].astype(float), n_labels) / np.maximum(n_edge, 1)
     my = np.bincount(labels[edge], np.nonzero(edge)[0].astype(float), n_labels) / np.maximum(n_edge, 1)
@@ -131,6 +134,7 @@ def detect_shadow_arcs(rel: np.ndarray, sun_azimuth_deg: float,
     out = pd.DataFrame({
         "image_col_px": col, "image_row_px": row, "image_diameter_px": 2.0 * radius,
         "shadow_length_px": shadow_length, "sigma_xy_px": sigma_fit * np.sqrt(2.0 / n_edge),
-        "sigma_diameter_px": 2.0 * sigma_fit / np.sqrt(n_edge) / np.maximum(arc, 0.2), "confidence": confidence,
+        "sigma_diameter_px": np.maximum(2.0 * sigma_fit / np.sqrt(n_edge) / np.maximum(arc, 0.2),
+                                        config.min_sigma_diameter * 2.0 * radius), "confidence": confidence,
     })
     return out[keep].reset_index(drop=True)

@@ -2,14 +2,14 @@
 
 Pass 1 matches every frame against the whole orbital image and keeps frames whose matches admit an
 absolute pose (PnP + RANSAC).  The controls that land on triangulated SfM points give a robust similarity
-(reconstruction -> map).  Pass 2 re-matches every frame against only the orbital keypoints inside its
-predicted footprint and keeps the matches that reproject near the predicted pose, which extends control
-down to the lower frames.
+(reconstruction -> map).  Pass 2 re-matches the frames that pass 1 could not pose against only the
+orbital keypoints inside their predicted footprint and keeps the matches that reproject near the
+predicted pose, which extends control to frames that see little of the orbital map's texture.
 """
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -29,6 +29,15 @@ class OrbitalFeatures:
 
     xyz: np.ndarray
     descriptors: np.ndarray
+    _index: cv2.FlannBasedMatcher | None = field(default=None, init=False, repr=False)
+
+    def matcher(self) -> cv2.FlannBasedMatcher:
+        """FLANN kd-tree matcher over all orbital descriptors, built once."""
+        if self._index is None:
+            self._index = _flann()
+            self._index.add([self.descriptors])
+            self._index.train()
+        return self._index
 
 
 @dataclass
@@ -65,12 +74,20 @@ def orbital_features(orbital: GeoRaster, dtm: GeoRaster, cfg: GeoregisterConfig,
     return OrbitalFeatures(np.column_stack([x, y, z])[ok], _normalise(desc[ok]))
 
 
-def _ratio_matches(query: np.ndarray, train: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:
-    """Indices (query, train) of Lowe-ratio-test matches (FLANN kd-tree on L2-normalised SIFT)."""
-    if len(train) < 2 or len(query) == 0:
+def _flann() -> cv2.FlannBasedMatcher:
+    return cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": 64})
+
+
+def _ratio_matches(query: np.ndarray, train: np.ndarray | cv2.FlannBasedMatcher,
+                   ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (query, train) of Lowe-ratio-test matches (FLANN kd-tree on L2-normalised SIFT);
+    ``train`` is a descriptor array or a trained matcher."""
+    if len(query) == 0 or (isinstance(train, np.ndarray) and len(train) < 2):
         return np.zeros(0, int), np.zeros(0, int)
-    matcher = cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": 64})
-    knn = matcher.knnMatch(query, train, k=2)
+    if isinstance(train, np.ndarray):
+        knn = _flann().knnMatch(query, train, k=2)
+    else:
+        knn = train.knnMatch(query, k=2)
     pairs = [(m.queryIdx, m.trainIdx) for m, n in (p for p in knn if len(p) == 2) if m.distance < ratio * n.distance]
     if not pairs:
         return np.zeros(0, int), np.zeros(0, int)
@@ -84,7 +101,7 @@ def absolute_pose(kp: np.ndarray, desc: np.ndarray, orb: OrbitalFeatures, intr: 
 
     Returns (None, empty controls) when fewer than ``cfg.min_control_inliers`` matches agree on a pose.
     """
-    q, t = _ratio_matches(_normalise(desc), orb.descriptors, cfg.match_ratio)
+    q, t = _ratio_matches(_normalise(desc), orb.matcher(), cfg.match_ratio)
     empty = Controls(np.zeros(0, int), np.zeros((0, 2)), np.zeros(0, int), np.zeros((0, 3)))
     if len(q) < cfg.min_control_inliers:
         return None, empty

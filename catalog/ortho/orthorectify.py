@@ -12,7 +12,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from scipy.ndimage import map_coordinates
 from tqdm import tqdm
 
 from catalog.ortho.cameras import FramePose, Intrinsics
@@ -50,49 +49,75 @@ def _level_image(img: np.ndarray, level: int) -> np.ndarray:
     return img
 
 
+def heights_on(grid: Grid, dem: np.ndarray, dem_grid: Grid) -> np.ndarray:
+    """The DEM (on ``dem_grid``) bilinearly resampled onto ``grid`` (float32 m)."""
+    out = np.empty(grid.shape, np.float32)
+    cols = ((grid.x_west + (np.arange(grid.shape[1]) + 0.5) * grid.res_m - dem_grid.x_west) / dem_grid.res_m
+            - 0.5).astype(np.float32)
+    src = np.ascontiguousarray(dem, np.float32)
+    for r0 in range(0, grid.shape[0], 1024):
+        r1 = min(r0 + 1024, grid.shape[0])
+        rows = ((dem_grid.y_north - (grid.y_north - (np.arange(r0, r1) + 0.5) * grid.res_m)) / dem_grid.res_m
+                - 0.5).astype(np.float32)
+        mx, my = np.meshgrid(cols, rows)
+        out[r0:r1] = cv2.remap(src, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out
+
+
+def _window(pose: FramePose, intr: Intrinsics, grid: Grid, z_m: float, pad: int = 8) -> tuple[slice, slice] | None:
+    poly = ground_footprint(pose, intr, z_m)
+    c0 = max(int(np.floor((poly[:, 0].min() - grid.x_west) / grid.res_m)) - pad, 0)
+    c1 = min(int(np.ceil((poly[:, 0].max() - grid.x_west) / grid.res_m)) + pad, grid.shape[1])
+    r0 = max(int(np.floor((grid.y_north - poly[:, 1].max()) / grid.res_m)) - pad, 0)
+    r1 = min(int(np.ceil((grid.y_north - poly[:, 1].min()) / grid.res_m)) + pad, grid.shape[0])
+    return (slice(r0, r1), slice(c0, c1)) if r1 > r0 and c1 > c0 else None
+
+
+def _project_window(pose: FramePose, intr: Intrinsics, grid: Grid, rows: slice, cols: slice,
+                    z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixel (u, v) and depth (m) of the grid cells in a window (float32, separable in x and y)."""
+    x = (grid.x_west + (np.arange(cols.start, cols.stop) + 0.5) * grid.res_m - pose.C[0]).astype(np.float32)
+    y = (grid.y_north - (np.arange(rows.start, rows.stop) + 0.5) * grid.res_m - pose.C[1]).astype(np.float32)
+    dz = z - np.float32(pose.C[2])
+    R = pose.R.astype(np.float32)
+    cam = [R[i, 0] * x[None, :] + R[i, 1] * y[:, None] + R[i, 2] * dz for i in range(3)]
+    inv = 1.0 / np.where(np.abs(cam[2]) < 1e-6, np.float32(1e-6), cam[2])
+    return (np.float32(intr.fx) * cam[0] * inv + np.float32(intr.cx),
+            np.float32(intr.fy) * cam[1] * inv + np.float32(intr.cy), cam[2])
+
+
 def orthorectify(frames: dict[str, Path], poses: dict[str, FramePose], intr: Intrinsics, dem: np.ndarray,
                  dem_grid: Grid, grid: Grid, cfg: MosaicConfig) -> tuple[np.ndarray, np.ndarray]:
     """Blend the frames onto ``grid``: (ortho float32 radiance with NaN outside, best GSD per pixel in m)."""
     acc = np.zeros(grid.shape, np.float32)
     wsum = np.zeros(grid.shape, np.float32)
     best = np.full(grid.shape, np.inf, np.float32)
+    z_grid = heights_on(grid, dem, dem_grid)
     z_mean = float(np.nanmean(dem))
     ref_gsd = min((p.C[2] - z_mean) / intr.fx for p in poses.values())
     for name in tqdm(sorted(poses, key=lambda n: -poses[n].C[2]), desc="ortho-rectify", leave=False):
         pose = poses[name]
-        poly = ground_footprint(pose, intr, z_mean)
-        c0 = max(int(np.floor((poly[:, 0].min() - grid.x_west) / grid.res_m)) - 8, 0)
-        c1 = min(int(np.ceil((poly[:, 0].max() - grid.x_west) / grid.res_m)) + 8, grid.shape[1])
-        r0 = max(int(np.floor((grid.y_north - poly[:, 1].max()) / grid.res_m)) - 8, 0)
-        r1 = min(int(np.ceil((grid.y_north - poly[:, 1].min()) / grid.res_m)) + 8, grid.shape[0])
-        if c1 <= c0 or r1 <= r0:
+        win = _window(pose, intr, grid, z_mean)
+        if win is None:
             continue
-        gsd_nadir = (pose.C[2] - z_mean) / intr.fx
-        level = int(np.clip(np.floor(np.log2(grid.res_m / gsd_nadir)), 0, 6))
+        rows, cols = win
+        level = int(np.clip(np.floor(np.log2(grid.res_m / ((pose.C[2] - z_mean) / intr.fx))), 0, 6))
         img = _level_image(read_frame(frames[name]), level)
-        scale = 2.0 ** level
-        for rs in range(r0, r1, 512):
-            rows = slice(rs, min(rs + 512, r1))
-            x, y = grid.centres(rows, slice(c0, c1))
-            zc = (dem_grid.y_north - y) / dem_grid.res_m - 0.5
-            zr = (x - dem_grid.x_west) / dem_grid.res_m - 0.5
-            z = map_coordinates(dem, [zc.ravel(), zr.ravel()], order=1, mode="nearest").reshape(x.shape)
-            uv, depth = pose.project(intr.K, np.column_stack([x.ravel(), y.ravel(), z.ravel()]))
-            u, v = uv[:, 0].reshape(x.shape), uv[:, 1].reshape(x.shape)
-            border = np.minimum(np.minimum(u, intr.width - 1 - u), np.minimum(v, intr.height - 1 - v))
-            feather = np.clip(border / cfg.feather_px, 0.0, 1.0)
-            feather = feather * feather * (3 - 2 * feather)
-            gsd = (depth.reshape(x.shape) / intr.fx).astype(np.float32)
-            ok = (feather > 0) & (gsd > 0)
-            if not ok.any():
-                continue
-            sample = cv2.remap(img, ((u + 0.5) / scale - 0.5).astype(np.float32),
-                               ((v + 0.5) / scale - 0.5).astype(np.float32), cv2.INTER_LINEAR,
-                               borderMode=cv2.BORDER_REPLICATE)
-            w = np.where(ok, feather * (np.maximum(gsd, 1e-6) / ref_gsd) ** -cfg.gsd_power, 0.0)
-            acc[rows, c0:c1] += (w * sample).astype(np.float32)
-            wsum[rows, c0:c1] += w.astype(np.float32)
-            best[rows, c0:c1] = np.where(ok, np.minimum(best[rows, c0:c1], gsd), best[rows, c0:c1])
+        scale = np.float32(2.0 ** level)
+        u, v, depth = _project_window(pose, intr, grid, rows, cols, z_grid[rows, cols])
+        border = np.minimum(np.minimum(u, intr.width - 1 - u), np.minimum(v, intr.height - 1 - v))
+        feather = np.clip(border / np.float32(cfg.feather_px), 0.0, 1.0)
+        feather = feather * feather * (3 - 2 * feather)
+        gsd = depth / np.float32(intr.fx)
+        ok = (feather > 0) & (gsd > 0)
+        if not ok.any():
+            continue
+        sample = cv2.remap(img, (u + 0.5) / scale - 0.5, (v + 0.5) / scale - 0.5, cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_REPLICATE)
+        w = np.where(ok, feather * (np.maximum(gsd, 1e-6) / np.float32(ref_gsd)) ** np.float32(-cfg.gsd_power), 0)
+        acc[rows, cols] += w * sample
+        wsum[rows, cols] += w
+        best[rows, cols] = np.where(ok, np.minimum(best[rows, cols], gsd), best[rows, cols])
     with np.errstate(invalid="ignore", divide="ignore"):
         ortho = np.where(wsum > 0, acc / wsum, np.nan).astype(np.float32)
     log.info("ortho-mosaic: %.1f%% of the grid covered", 100 * float(np.isfinite(ortho).mean()))

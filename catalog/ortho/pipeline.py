@@ -60,13 +60,13 @@ def _sparse_model(frames: list[Path], intr, work: Path, config: OrthoConfig):
         if model is not None:
             log.info("resuming: reusing %s and %s", database, model_dir)
             return model, database
-    for stale in (key_file, database):
+    # the key file, written last, marks the database and model complete (SQLite cannot be renamed safely)
+    for stale in (key_file, database, database.with_name(database.name + "-wal"),
+                  database.with_name(database.name + "-shm")):
         stale.unlink(missing_ok=True)
     shutil.rmtree(model_dir, ignore_errors=True)
     with _colmap_log_level():
-        with atomic_path(database) as tmp:
-            tmp.unlink()
-            extract_and_match(frames, intr, tmp, config.features, config.num_threads)
+        extract_and_match(frames, intr, database, config.features, config.num_threads)
         model = reconstruct(database, frames[0].parent, model_dir, config.sfm, config.seed, config.num_threads)
     write_text_atomic(key_file, key)
     return model, database
@@ -96,7 +96,7 @@ def build_ortho(frames_dir: str | Path, orbital_tif: str | Path, dtm_tif: str | 
     poses), ``report.json``/``report.md`` and ``trajectory.png``.  Returns the report dict.
     Raises ValueError / FileNotFoundError naming the input or the frames at fault.
     """
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     frames_dir, out_dir = Path(frames_dir), Path(out_dir)
     frames = list_frames(frames_dir)
     names = [p.name for p in frames]
@@ -161,7 +161,7 @@ def build_ortho(frames_dir: str | Path, orbital_tif: str | Path, dtm_tif: str | 
                   "best_gsd_m": float(np.min(best_gsd))},
         "dem": {"res_m": dem_grid.res_m, "shape": list(dem_grid.shape),
                 "supported_fraction": float((support > 0).mean())},
-        "frames": frame_rows, "runtime_s": time.perf_counter() - t0,
+        "frames": frame_rows, "runtime_s": time.perf_counter() - t0, "cpu_s": time.process_time() - cpu0,
     }
     write_report(out_dir, report)
     log.info("ortho done: %d/%d frames registered, control RMS %.2f m, %.0f s", len(reg.poses), len(names),

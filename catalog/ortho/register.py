@@ -114,13 +114,14 @@ def georegister(model: pycolmap.Reconstruction, features: dict[str, tuple[np.nda
     model.transform(similarity_from_controls(model, pass1, cfg, seed))
     predicted = anchor_to_pnp(_model_poses(model), pnp, names)
 
-    controls: dict[str, Controls] = {}
-    for name in tqdm(names, desc="orbital matching (pass 2)", leave=False):
+    controls = dict(pass1)
+    for name in tqdm([n for n in names if n not in pass1], desc="orbital matching (pass 2)", leave=False):
         kp, desc = features[name]
         ctl = windowed_controls(kp, desc, predicted[name], orb, intr, cfg, cfg.window_gate_px)
         if len(ctl.kp_idx) >= cfg.min_control_inliers:
             controls[name] = ctl
-    log.info("pass 2: %d frames with ground control", len(controls))
+    log.info("ground control in %d of %d frames (%d from pass 2)", len(controls), len(names),
+             len(controls) - len(pass1))
 
     image_ids = sorted((i for i in model.images if model.images[i].name in predicted),
                        key=lambda i: model.images[i].name)

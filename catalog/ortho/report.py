@@ -69,7 +69,7 @@ def write_report(out_dir: Path, report: dict) -> None:
         f"{report['ortho']['footprint_m']}",
         f"- refined DEM: {report['dem']['res_m']} m/px, SfM-corrected on {report['dem']['supported_fraction']:.1%} "
         "of its cells",
-        f"- runtime: {report['runtime_s']:.0f} s", "",
+        f"- runtime: {report['runtime_s']:.0f} s wall, {report['cpu_s']:.0f} s CPU (all threads)", "",
         "![trajectory](trajectory.png)", "",
         "| frame | registered | altitude (m) | control points | control RMS (m) |",
         "|---|---|---|---|---|",

@@ -9,6 +9,7 @@ import logging
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from onboard.detect.depression import DepressionConfig, find_depressions
 from onboard.detect.freespace import FreeSpaceConfig, free_space_samples
@@ -30,19 +31,22 @@ class CloudDetectorConfig:
     depth_ratio: allowed rim-to-floor depth / diameter range.
     min_inside: minimum number of points inside the fitted rim.
     min_points: clouds with fewer points in range give no detections.
-    far_wall_shift: second starting centre, shifted towards the sensor by this fraction of the radius guess
+    thin_cell_m: the cloud keeps one point per cube of this side (the dense returns next to the rover add cost,
+        not information).
+    far_wall_shift: fallback starting centre, shifted towards the sensor by this fraction of the radius guess
         (only the far wall of a crater is visible from outside it).
     nms_factor: of two detections whose centres are closer than nms_factor * the larger radius, the weaker goes.
     """
 
     min_diameter_m: float = 3.0
     max_diameter_m: float = 40.0
-    max_range_m: float = 30.0
-    min_score: float = 25.0
+    max_range_m: float = 25.0
+    min_score: float = 180.0
     score_scale: float = 150.0
     depth_ratio: tuple[float, float] = (0.06, 0.4)
     min_inside: int = 6
     min_points: int = 50
+    thin_cell_m: float = 0.15
     far_wall_shift: float = 0.6
     nms_factor: float = 0.7
     ground: GroundConfig = field(default_factory=GroundConfig)
@@ -105,6 +109,7 @@ class PreparedCloud:
     sigma: np.ndarray
     bound: np.ndarray
     ground: GroundModel | None
+    tree: cKDTree | None
 
 
 def prepare_cloud(points: np.ndarray, sigma: np.ndarray, config: CloudDetectorConfig,
@@ -119,16 +124,20 @@ def prepare_cloud(points: np.ndarray, sigma: np.ndarray, config: CloudDetectorCo
     rng = np.hypot(pts[:, 0] - sensor[0], pts[:, 1] - sensor[1])
     keep = np.all(np.isfinite(pts), axis=1) & np.isfinite(sig) & (rng <= config.max_range_m)
     pts, sig = pts[keep], sig[keep]
+    cell = np.floor(pts / config.thin_cell_m).astype(np.int64)
+    _, first = np.unique(cell[:, 0] * 1_000_003 + cell[:, 1] * 1009 + cell[:, 2], return_index=True)
+    pts, sig = pts[np.sort(first)], sig[np.sort(first)]
     if len(pts) < config.min_points:
         empty = np.zeros(0)
-        return PreparedCloud(empty, empty, empty, empty, np.zeros(0, bool), None)
+        return PreparedCloud(empty, empty, empty, empty, np.zeros(0, bool), None, None)
     ground = fit_ground(pts, config.ground, extent_m=config.max_range_m + abs(sensor[0]) + abs(sensor[1]))
     dz = pts[:, 2] - ground.height_at(pts[:, 0], pts[:, 1])
     fx, fy, fdz = free_space_samples(pts, np.asarray(sensor, float), ground, config.free_space)
     fsig = np.full(len(fx), float(np.median(sig)))
-    return PreparedCloud(np.concatenate([pts[:, 0], fx]), np.concatenate([pts[:, 1], fy]), np.concatenate([dz, fdz]),
-                         np.concatenate([sig, fsig]), np.concatenate([np.zeros(len(pts), bool), np.ones(len(fx), bool)]),
-                         ground)
+    x, y = np.concatenate([pts[:, 0], fx]), np.concatenate([pts[:, 1], fy])
+    return PreparedCloud(x, y, np.concatenate([dz, fdz]), np.concatenate([sig, fsig]),
+                         np.concatenate([np.zeros(len(pts), bool), np.ones(len(fx), bool)]), ground,
+                         cKDTree(np.column_stack([x, y])))
 
 
 def search_craters(cloud: PreparedCloud, config: CloudDetectorConfig, sensor_xy: tuple[float, float] = (0.0, 0.0),
@@ -145,11 +154,11 @@ def search_craters(cloud: PreparedCloud, config: CloudDetectorConfig, sensor_xy:
         shift = config.far_wall_shift * cand.radius
         inits = [(cand.cx, cand.cy, cand.radius),
                  (cand.cx - shift * cand.view_dir[0], cand.cy - shift * cand.view_dir[1], cand.radius * 1.2)]
-        tries = [fit_crater(cloud.x, cloud.y, cloud.dz, cloud.sigma, cloud.bound, init, bounds, config.rim)
-                 for init in inits]
-        tries = [t for t in tries if t is not None and plausible(t, config, sensor_xy)]
-        if tries:
-            fits.append(max(tries, key=lambda t: t.score))
+        for init in inits:          # the far-wall start is tried only when the blob-centred one fails
+            fit = fit_crater(cloud.x, cloud.y, cloud.dz, cloud.sigma, cloud.bound, init, bounds, config.rim, cloud.tree)
+            if fit is not None and plausible(fit, config, sensor_xy):
+                fits.append(fit)
+                break
     accepted = suppress_overlaps(fits, config.nms_factor, keep=exclude)
     log.debug("blind search: %d candidates fitted, %d accepted", len(fits), len(accepted))
     return accepted

@@ -28,8 +28,8 @@ class DepressionConfig:
     cell_m: float = 0.5
     scales_m: tuple[float, ...] = (0.75, 1.25, 2.0, 3.5, 6.0)
     radius_per_scale: float = 1.6
-    min_contrast_m: float = 0.12
-    surround_weight: float = 0.0
+    min_contrast_m: float = 0.08
+    surround_weight: float = 0.5
     min_support: float = 6.0
     max_candidates: int = 12
 

@@ -54,10 +54,15 @@ class GroundModel:
 
     def height_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Ground height (m, rover frame z) at rover-frame positions ``x, y`` (m); clamps outside the grid."""
-        i = (np.asarray(x, float) - self.x0) / self.cell_m
-        j = (np.asarray(y, float) - self.y0) / self.cell_m
-        return ndimage.map_coordinates(self.heights, [np.ravel(i), np.ravel(j)], order=1,
-                                       mode="nearest").reshape(np.shape(i))
+        nx, ny = self.heights.shape
+        i = np.clip((np.asarray(x, float) - self.x0) / self.cell_m, 0.0, nx - 1.0)
+        j = np.clip((np.asarray(y, float) - self.y0) / self.cell_m, 0.0, ny - 1.0)
+        i0 = np.minimum(i.astype(np.int64), max(nx - 2, 0))
+        j0 = np.minimum(j.astype(np.int64), max(ny - 2, 0))
+        fi, fj = i - i0, j - j0
+        h = self.heights
+        i1, j1 = np.minimum(i0 + 1, nx - 1), np.minimum(j0 + 1, ny - 1)
+        return ((1 - fi) * ((1 - fj) * h[i0, j0] + fj * h[i0, j1]) + fi * ((1 - fj) * h[i1, j0] + fj * h[i1, j1]))
 
 
 def _cell_quantiles(idx: np.ndarray, z: np.ndarray, n_cells: int, q: float) -> tuple[np.ndarray, np.ndarray]:

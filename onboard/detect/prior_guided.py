@@ -74,36 +74,67 @@ def predict_visible(prior: CatalogPrior, fov: FieldOfView, min_diameter_m: float
     return idx[keep], xy[keep]
 
 
+def _gate(prior: CatalogPrior, i: int, guide: PriorGuidedConfig) -> float:
+    """Distance (m) within which a fit may be taken for catalog crater ``i``."""
+    r_cat = 0.5 * prior.cmap.diameter[i]
+    return float(min(guide.gate_sigma * np.hypot(prior.position_sigma_m, prior.cmap.sigma[i])
+                     + guide.gate_floor_m + guide.gate_radius_frac * r_cat, guide.max_gate_m))
+
+
+def _compatible(fit: RimFit, prior: CatalogPrior, i: int, px: float, py: float, guide: PriorGuidedConfig) -> bool:
+    """Whether ``fit`` lies within the gate of catalog crater ``i`` (predicted at px, py) with a compatible size."""
+    ratio = fit.radius / (0.5 * prior.cmap.diameter[i])
+    return bool(guide.radius_range[0] <= ratio <= guide.radius_range[1]
+                and np.hypot(fit.cx - px, fit.cy - py) <= _gate(prior, i, guide))
+
+
 def guided_fits(cloud: PreparedCloud, prior: CatalogPrior, fov: FieldOfView, config: CloudDetectorConfig,
                 guide: PriorGuidedConfig = PriorGuidedConfig()) -> tuple[list[RimFit], list[int]]:
     """Fits of the predicted catalog craters that the cloud confirms, and their catalog ids."""
     if len(cloud.x) == 0 or len(prior.cmap) == 0:
         return [], []
-    idx, xy = predict_visible(prior, fov, config.min_diameter_m)
     fits: list[RimFit] = []
     ids: list[int] = []
-    for i, (px, py) in zip(idx, xy):
+    for i, (px, py) in zip(*predict_visible(prior, fov, config.min_diameter_m)):
         r_cat = 0.5 * prior.cmap.diameter[i]
         bounds = (max(guide.radius_range[0] * r_cat, 0.5 * config.min_diameter_m),
                   min(guide.radius_range[1] * r_cat, 0.5 * config.max_diameter_m))
         if bounds[0] >= bounds[1]:
             continue
-        fit = fit_crater(cloud.x, cloud.y, cloud.dz, cloud.sigma, cloud.bound, (px, py, r_cat), bounds, config.rim)
-        if fit is None or not plausible(fit, config, fov.sensor_xy):
-            continue
-        gate = min(guide.gate_sigma * np.hypot(prior.position_sigma_m, prior.cmap.sigma[i])
-                   + guide.gate_floor_m + guide.gate_radius_frac * r_cat, guide.max_gate_m)
-        if np.hypot(fit.cx - px, fit.cy - py) <= gate:
+        fit = fit_crater(cloud.x, cloud.y, cloud.dz, cloud.sigma, cloud.bound, (px, py, r_cat), bounds, config.rim,
+                         cloud.tree)
+        if fit is not None and plausible(fit, config, fov.sensor_xy) and _compatible(fit, prior, i, px, py, guide):
             fits.append(fit)
             ids.append(int(prior.cmap.ids[i]))
     kept = suppress_overlaps(fits, config.nms_factor)
-    kept_ids = [ids[fits.index(f)] for f in kept]
-    return kept, kept_ids
+    return kept, [ids[fits.index(f)] for f in kept]
+
+
+def label_blind(fits: list[RimFit], prior: CatalogPrior, fov: FieldOfView, config: CloudDetectorConfig,
+                taken: set[int], guide: PriorGuidedConfig = PriorGuidedConfig()) -> list[int]:
+    """Catalog ids for blind-search fits that fall in the gate of a predicted crater not fitted yet (else -1)."""
+    idx, xy = predict_visible(prior, fov, config.min_diameter_m)
+    out = []
+    for f in fits:
+        best, best_d = -1, np.inf
+        for i, (px, py) in zip(idx, xy):
+            cid = int(prior.cmap.ids[i])
+            d = float(np.hypot(f.cx - px, f.cy - py))
+            if cid not in taken and d < best_d and _compatible(f, prior, i, px, py, guide):
+                best, best_d = cid, d
+        if best >= 0:
+            taken.add(best)
+        out.append(best)
+    return out
 
 
 def detect_in_cloud(cloud: PreparedCloud, config: CloudDetectorConfig, fov: FieldOfView,
                     prior: CatalogPrior | None = None) -> CraterDetections:
-    """Craters in a prepared cloud: prior-guided fits first (when ``prior`` is given), then the blind search."""
-    guided, ids = guided_fits(cloud, prior, fov, config) if prior is not None else ([], [])
+    """Craters in a prepared cloud: prior-guided fits first (when ``prior`` is given), then the blind search,
+    whose finds are labelled with a predicted catalog crater when they fall in its gate."""
+    if prior is None:
+        blind = search_craters(cloud, config, fov.sensor_xy)
+        return fits_to_detections(blind, config)
+    guided, ids = guided_fits(cloud, prior, fov, config)
     blind = search_craters(cloud, config, fov.sensor_xy, exclude=guided)
-    return fits_to_detections(guided + blind, config, ids + [-1] * len(blind))
+    return fits_to_detections(guided + blind, config, ids + label_blind(blind, prior, fov, config, set(ids)))

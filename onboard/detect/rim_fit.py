@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.spatial import cKDTree
 
 
 @dataclass(frozen=True)
@@ -37,9 +38,9 @@ class RimFitConfig:
     max_nfev: int = 40
     tol: float = 1e-5
     irls_iterations: int = 2
-    max_points: int = 400
-    sigma_floor_m: float = 0.05
-    sigma_floor_frac: float = 0.03
+    max_points: int = 300
+    sigma_floor_m: float = 0.15
+    sigma_floor_frac: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -65,9 +66,8 @@ class RimFit:
 def crater_profile(r: np.ndarray, radius: float, depth: float, rim_ratio: float) -> np.ndarray:
     """Model height (m) relative to the ground at distance ``r`` (m) from the centre of a crater."""
     rr = np.asarray(r, float) / radius
-    inside = -(1.0 - rim_ratio) * depth + depth * rr ** 2
-    outside = rim_ratio * depth * np.maximum(rr, 1.0) ** -3
-    return np.where(rr < 1.0, inside, outside)
+    ro = 1.0 / np.maximum(rr, 1.0)
+    return np.where(rr < 1.0, depth * (rr * rr - (1.0 - rim_ratio)), rim_ratio * depth * ro * ro * ro)
 
 
 def _residuals(theta: np.ndarray, x: np.ndarray, y: np.ndarray, dz: np.ndarray, inv_sigma: np.ndarray,
@@ -107,9 +107,10 @@ def _soft_l1(e: np.ndarray, scale: float) -> float:
     return float(scale ** 2 * np.sum(2.0 * (np.sqrt(1.0 + s) - 1.0)) / 2.0)
 
 
-def _support(x: np.ndarray, y: np.ndarray, cx: float, cy: float, radius: float, config: RimFitConfig) -> np.ndarray:
+def _support(tree: cKDTree, cx: float, cy: float, radius: float, config: RimFitConfig) -> np.ndarray:
     """Indices of the points entering a fit around (cx, cy), thinned to ``max_points`` by a regular stride."""
-    idx = np.flatnonzero(np.hypot(x - cx, y - cy) < config.support_factor * radius + config.support_margin_m)
+    idx = np.sort(np.asarray(tree.query_ball_point((cx, cy), config.support_factor * radius + config.support_margin_m),
+                             dtype=np.int64))
     return idx[::max(1, int(np.ceil(len(idx) / config.max_points)))]
 
 
@@ -135,20 +136,22 @@ def _solve(xs: np.ndarray, ys: np.ndarray, dzs: np.ndarray, inv_s: np.ndarray, b
 
 def fit_crater(x: np.ndarray, y: np.ndarray, dz: np.ndarray, sigma: np.ndarray, bound: np.ndarray,
                init: tuple[float, float, float], radius_bounds: tuple[float, float],
-               config: RimFitConfig = RimFitConfig()) -> RimFit | None:
+               config: RimFitConfig = RimFitConfig(), tree: cKDTree | None = None) -> RimFit | None:
     """Fit the crater model to ground-relative heights ``dz`` (m) at rover-frame ``x, y`` (m).
 
     ``sigma`` is each point's height noise (m), ``bound`` marks free-space samples (upper bounds on the terrain), ``init`` = (cx, cy, R) the starting centre and radius (m),
-    ``radius_bounds`` the allowed rim radius range (m): a fit ending outside it is flagged ``at_bound``. The
+    ``radius_bounds`` the allowed rim radius range (m): a fit ending outside it is flagged ``at_bound``; ``tree``
+    an optional KD-tree over (x, y) reused across fits. The
     support is re-selected around the first solution and the fit repeated once. Returns None when too few
     points support the fit or the centre runs away from the start.
     """
     lo_r, hi_r = radius_bounds
+    tree = tree if tree is not None else cKDTree(np.column_stack([x, y]))
     cx0, cy0, r0 = init
     r0 = float(np.clip(r0, lo_r, hi_r))
     theta = np.array([cx0, cy0, r0, np.nan, 0.0])
     for _ in range(2):
-        idx = _support(x, y, theta[0], theta[1], theta[2], config)
+        idx = _support(tree, theta[0], theta[1], theta[2], config)
         if len(idx) < 12:
             return None
         xs, ys, dzs, inv_s, bs = x[idx], y[idx], dz[idx], 1.0 / sigma[idx], bound[idx]

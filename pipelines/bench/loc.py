@@ -23,7 +23,7 @@ from catalog.atomic import write_text_atomic
 from onboard import ParametricLocalizer, ParticleFilter, Pose
 from pipelines.bench import loc_plots
 from pipelines.bench.loc_run import ESTIMATORS, run_once, summarize
-from pipelines.bench.loc_world import (WorldConfig, World, density_from_count, detect, make_world, read_scc)
+from pipelines.bench.loc_world import World, WorldConfig, density_from_count, detect, make_world, read_scc
 
 log = logging.getLogger("bench.loc")
 REPO = Path(__file__).resolve().parents[2]
@@ -45,7 +45,7 @@ class Scenario:
 
 
 def real_density_world(scc: str, area_side_m: float = 400.0) -> tuple[WorldConfig, str] | None:
-    """World with the crater density and size-frequency slope of a real count (D >= 2 m), hard sensor; None if absent."""
+    """World with the density and size-frequency slope of a real count (D >= 2 m), hard sensor; None if absent."""
     path = COUNTS / scc
     if not path.is_file():
         return None

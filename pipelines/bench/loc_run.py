@@ -66,11 +66,13 @@ def run_once(cfg: WorldConfig, seed: int, n_particles: int, snapshot_every: int 
     dr = prior
     dr_err, dr_xy, crb_m, snaps = [], [], [], []
     sigma = np.hypot(cfg.pos_sigma_m, cfg.catalog_sigma_m)
+    in_catalog = np.zeros(len(world.truth), dtype=bool)
+    in_catalog[world.catalog.ids] = True
     for i, inc in enumerate(odo):
         truth = poses[i + 1]
         det, seen = detect(world, truth, rng)
         bound.predict(poses[i], *inc)
-        bound.update(truth, world.truth[seen, :2], sigma)
+        bound.update(truth, world.truth[seen[in_catalog[seen]], :2], sigma)  # only craters the catalog has
         crb_m.append(float(np.sqrt(np.trace(bound.cov[:2, :2]))))
         dr = compose(dr, *inc)
         dr_err.append(float(np.hypot(dr.x - truth.x, dr.y - truth.y)))

@@ -2,8 +2,8 @@
 
 Each run builds a fresh synthetic orbital-only site (terrain, NAC-like image, DTM from ``sim``; seeds
 1000+ that no tuning used) and times the map pipeline from orbital detection to the exported catalog
-(``orbital_detect`` .. ``catalog``; the Dask workers are started, untimed, before). Prints a table and
-writes ``build/bench/map.json``.
+(``orbital_detect`` .. ``catalog``; the Dask workers are started, untimed, before). Also times the
+onboard tile reader on a 500 m tile of 10^4 craters. Prints a table and writes ``build/bench/map.json``.
 """
 from __future__ import annotations
 
@@ -16,10 +16,14 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
 from distributed import Client, LocalCluster
 
 from catalog.atomic import write_text_atomic
 from catalog.crs import site_crs
+from catalog.db import write_catalog
+from onboard.tiles import read_craters
 from pipelines.map import build_site_catalog, build_stages, site_build_dir
 from pipelines.stage_config import load_map_config
 from pipelines.stage_detect import LazyCluster
@@ -79,6 +83,21 @@ def time_build(toml: Path, build_root: Path, n_workers: int) -> tuple[float, int
         return time.perf_counter() - t0, int(summary["n_craters"])
 
 
+def time_tile_reads(root: Path, n_craters: int = 10_000, repeats: int = 50, seed: int = 1000) -> dict:
+    """Median / p95 milliseconds of ``onboard.tiles.read_craters`` on one 500 m tile of ``n_craters``."""
+    rng = np.random.default_rng(seed)
+    craters = pd.DataFrame({"x_m": rng.uniform(0.0, 500.0, n_craters), "y_m": rng.uniform(0.0, 500.0, n_craters),
+                            "diameter_m": rng.uniform(1.0, 50.0, n_craters)})
+    write_catalog(craters, root / "tile_bench", site_crs(LON0, LAT0))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        read_craters(root / "tile_bench", (0.0, 0.0, 500.0, 500.0))
+        times.append((time.perf_counter() - t0) * 1e3)
+    return {"n_craters": n_craters, "median_ms": float(np.median(times)), "p95_ms": float(np.percentile(times, 95)),
+            "target_ms": 10.0}
+
+
 def run(config: BenchConfig) -> dict:
     """Every (seed, workers) run and the per-worker-count medians."""
     area_km2 = (config.size_m / 1000.0) ** 2
@@ -93,11 +112,13 @@ def run(config: BenchConfig) -> dict:
                 runs.append({"seed": seed, "workers": n, "seconds": seconds, "n_craters": n_craters,
                              "km2_per_min": area_km2 / (seconds / 60.0)})
                 log.info("seed %d, %d workers: %.1f s, %d craters", seed, n, seconds, n_craters)
+        tile_reads = time_tile_reads(Path(tmp))
     medians = {n: statistics.median(r["km2_per_min"] for r in runs if r["workers"] == n) for n in config.workers}
     base = medians[config.workers[0]]
     return {"config": asdict(config), "area_km2_per_site": area_km2, "runs": runs,
             "median_km2_per_min": {str(n): v for n, v in medians.items()},
-            "scaling_vs_first": {str(n): v / base for n, v in medians.items()}, "target_km2_per_min": 5.0}
+            "scaling_vs_first": {str(n): v / base for n, v in medians.items()}, "target_km2_per_min": 5.0,
+            "onboard_tile_read": tile_reads}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -116,6 +137,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'workers':>7} {'median km^2/min':>16} {'scaling':>8} {'target':>7}")
     for n, v in result["median_km2_per_min"].items():
         print(f"{n:>7} {v:>16.2f} {result['scaling_vs_first'][n]:>8.2f} {'>= 5':>7}")
+    reads = result["onboard_tile_read"]
+    print(f"onboard read_craters, one 500 m tile of {reads['n_craters']} craters: median {reads['median_ms']:.2f} ms,"
+          f" p95 {reads['p95_ms']:.2f} ms (target <= 10 ms)")
     OUT_JSON.parent.mkdir(parents=True, exist_ok=True)
     write_text_atomic(OUT_JSON, json.dumps(result, indent=1))
     return 0

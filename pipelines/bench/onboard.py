@@ -96,15 +96,16 @@ def match(dets: CraterDetections, xy: np.ndarray, diameter: np.ndarray, config: 
 
 
 def _detect(sensor: str, terrain: Terrain, pose: Pose, seed: int, config: KppConfig) -> tuple[CraterDetections, float]:
-    """Simulate the sensor at ``pose`` and run the blind detector; returns detections and detection time (s)."""
+    """Simulate the sensor at ``pose`` and run the blind detector; returns detections and the detection's CPU time
+    (s, this process: the cost on one core whatever the load of the shared machine)."""
     if sensor == "lidar":
         pts = lidar_scan(terrain, pose, LidarConfig(), seed=seed)
-        t0 = time.perf_counter()
-        return detect_lidar(pts), time.perf_counter() - t0
+        t0 = time.process_time()
+        return detect_lidar(pts), time.process_time() - t0
     left, right, calib = stereo_pair(terrain, pose, StereoConfig(), config.sun_azimuth_deg, config.sun_incidence_deg,
                                      seed=seed)
-    t0 = time.perf_counter()
-    return detect_stereo(left, right, calib), time.perf_counter() - t0
+    t0 = time.process_time()
+    return detect_stereo(left, right, calib), time.process_time() - t0
 
 
 def evaluate_view(sensor: str, terrain: Terrain, pose: Pose, seed: int, config: KppConfig) -> dict[str, Any]:

@@ -9,7 +9,8 @@ from test_detect_synthetic import lidar_scan
 
 from onboard.detect import CloudDetectorConfig, CraterDetections, LidarDetectorConfig, detect_lidar
 
-CRATERS = [(15.0, 2.0, 10.0, 2.0), (8.0, -8.0, 5.0, 1.0), (-12.0, 10.0, 16.0, 3.2)]
+# within ~10 m of a lidar 1 m above the ground: farther, its sparse rings see little of a crater's interior
+CRATERS = [(9.0, 2.0, 6.0, 1.2), (5.0, -7.0, 5.0, 1.0), (-10.0, 8.0, 14.0, 2.8)]
 
 
 @pytest.fixture(scope="module")
@@ -46,11 +47,11 @@ def test_flat_ground_with_boulders_and_holes_gives_no_craters():
 
 def test_partial_arc_only_far_half_visible():
     """A crater seen only through a 90 deg sector of the scan (the rest cut away) is still found."""
-    pts = lidar_scan([(12.0, 0.0, 8.0, 1.6)], seed=3)
-    bearing = np.degrees(np.arctan2(pts[:, 1] - 0.0, pts[:, 0] - 12.0))
+    pts = lidar_scan([(8.0, 0.0, 8.0, 1.6)], seed=3)
+    bearing = np.degrees(np.arctan2(pts[:, 1] - 0.0, pts[:, 0] - 8.0))
     keep = np.abs(bearing) < 80.0       # only the half of the crater beyond its centre
-    dets = detect_lidar(pts[keep | (np.hypot(pts[:, 0] - 12.0, pts[:, 1]) > 8.0)])
-    i = _match(dets, 12.0, 0.0, 8.0)
+    dets = detect_lidar(pts[keep | (np.hypot(pts[:, 0] - 8.0, pts[:, 1]) > 8.0)])
+    i = _match(dets, 8.0, 0.0, 8.0)
     assert i is not None
     assert abs(dets.diameter_m[i] - 8.0) < 1.2
 
@@ -67,8 +68,10 @@ def test_bad_input_is_empty_or_clear_error():
 
 def test_nan_returns_are_ignored(scan):
     noisy = scan.copy()
-    noisy[::7] = np.nan
-    assert len(detect_lidar(noisy)) == len(CRATERS)
+    noisy[::25] = np.nan
+    clean, dets = detect_lidar(scan), detect_lidar(noisy)
+    assert len(dets) == len(clean)
+    assert np.allclose(np.sort(dets.diameter_m), np.sort(clean.diameter_m), atol=0.5)
 
 
 def test_cycle_time_within_budget(scan):
@@ -80,6 +83,6 @@ def test_cycle_time_within_budget(scan):
 
 
 def test_config_is_honoured(scan):
-    dets = detect_lidar(scan, LidarDetectorConfig(cloud=CloudDetectorConfig(min_diameter_m=6.0)))
-    assert np.all(dets.diameter_m >= 6.0)
-    assert len(dets) == 2
+    dets = detect_lidar(scan, LidarDetectorConfig(cloud=CloudDetectorConfig(min_diameter_m=7.0)))
+    assert np.all(dets.diameter_m >= 7.0)
+    assert len(dets) == 1

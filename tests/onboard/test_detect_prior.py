@@ -10,7 +10,7 @@ from onboard.detect.prior_guided import predict_visible
 from onboard.geometry import rover_to_map
 
 POSE = Pose(100.0, 50.0, np.deg2rad(30.0))
-CRATERS_ROVER = [(14.0, 3.0, 10.0, 2.0), (7.0, -9.0, 6.0, 1.2)]
+CRATERS_ROVER = [(9.0, 2.0, 8.0, 1.6), (5.0, -7.0, 5.0, 1.0)]
 
 
 def _catalog(extra: list[tuple[float, float, float]] = ()) -> CraterMap:

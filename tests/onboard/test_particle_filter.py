@@ -66,3 +66,13 @@ def test_likelihood_table_peaks_at_catalog_craters(cmap):
     far = fld.log_likelihood(np.array([cmap.x[i] + 0.5]), np.array([cmap.y[i]]), np.zeros(1),
                              np.array([[0.0, 0.0, 200.0]]))[0, 0]
     assert far < at  # incompatible diameter scores lower at the same place
+
+
+def test_cloud_grown_too_wide_returns_to_global_search(cmap):
+    pf = ParticleFilter(cmap, Pose(0.0, 0.0, 0.0), (1.0, 1.0, 0.01), n_particles=30, seed=2)
+    for _ in range(300):  # 600 m blind: the cloud outgrows 30 particles
+        pf.predict(2.0, 0.0, 0.0)
+    assert not pf.searching and pf.estimate().status == "lost"  # spread > lost_std_m
+    pf.update(np.array([[5.0, 0.0, 5.0]]))
+    e = pf.estimate()
+    assert pf.searching and e.status == "lost" and e.pose.x == pytest.approx(600.0, abs=30.0)

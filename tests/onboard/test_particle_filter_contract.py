@@ -16,8 +16,11 @@ def make(kind, cmap, prior, sigma, seed=0):
     return ParametricLocalizer(cmap, prior, sigma)
 
 
-def drive(kind, cfg, seed, prior_offset=(0.0, 0.0, 0.0), det_sigma=None):
-    """Run one traverse; returns (estimator, final truth pose, list of estimates)."""
+def drive(kind, cfg, seed, prior_offset=(0.0, 0.0, 0.0), det_sigma=None, columns=4):
+    """Run one traverse; returns (estimator, final truth pose, list of estimates).
+
+    ``det_sigma`` overrides the detections' sigma column; ``columns=3`` drops it (estimator defaults apply).
+    """
     world = make_world(cfg, seed)
     poses = make_traverse(cfg, seed)
     rng = np.random.default_rng(seed)
@@ -28,6 +31,7 @@ def drive(kind, cfg, seed, prior_offset=(0.0, 0.0, 0.0), det_sigma=None):
         det, _ = detect(world, poses[i + 1], rng)
         if det_sigma is not None:
             det[:, 3] = det_sigma
+        det = det[:, :columns]
         est.predict(*inc)
         est.update(det)
         out.append(est.estimate())
@@ -103,7 +107,7 @@ def test_bad_input_raises(kind):
 @pytest.mark.parametrize("kind", ["pf", "gm"])
 def test_wide_prior_is_lost_until_the_global_fix(kind):
     cfg = replace(WorldConfig(), length_m=150.0, prior_sigma=(60.0, 60.0, 10.0))
-    est, truth, ests = drive(kind, cfg, seed=4, prior_offset=(70.0, -50.0, np.deg2rad(6.0)))
+    est, truth, ests = drive(kind, cfg, seed=4, prior_offset=(70.0, -50.0, np.deg2rad(6.0)), columns=3)
     assert ests[0].status == "lost" and not np.isnan(ests[0].cov).any()
     assert ests[-1].status == "tracking" and not est.searching
     err, herr = pose_error(ests[-1], truth)

@@ -46,6 +46,7 @@ def test_catalog_matches_truth(built):
     np.testing.assert_allclose(craters.x_m, truth.x_m, atol=0.3)
     np.testing.assert_allclose(craters.diameter_m, truth.diameter_m, rtol=0.15)
     assert summary["n_tiles"] == 4 and craters.crater_id.is_unique
+    assert summary["precision"] == summary["recall"] == 1.0
 
 
 def test_high_resolution_wins_where_covered(built):

@@ -97,3 +97,40 @@ def test_merge_prefers_high_resolution_inside_coverage():
     merged = merge_sources(orbital, highres, covered, MergeConfig(highres_max_diameter_m=40.0))
     assert sorted(zip(merged.source, merged.diameter_m)) == [("nac", 5.0), ("nac", 100.0), ("ortho", 1.0),
                                                              ("ortho", 5.2)]
+
+
+def test_fill_depths_keeps_detector_depths_and_fills_float32_columns(tmp_path):
+    import rasterio
+    from rasterio.transform import from_origin
+
+    from catalog.crs import site_crs
+    from pipelines.stage_config import DepthConfig
+    from pipelines.stage_depth import fill_depths
+
+    xs = np.arange(-50.0, 50.0, 0.5) + 0.25
+    gx, gy = np.meshgrid(xs, xs[::-1])
+    r2 = (gx ** 2 + gy ** 2) / 10.0 ** 2
+    dem = np.where(r2 < 1, -4.0 * (1 - r2), 0.0).astype(np.float32)  # a 20 m bowl, 4 m deep
+    path = tmp_path / "dem.tif"
+    with rasterio.open(path, "w", driver="GTiff", width=200, height=200, count=1, dtype="float32",
+                       crs=site_crs(0.0, 0.0).to_wkt(), transform=from_origin(-50, 50, 0.5, 0.5)) as dst:
+        dst.write(dem, 1)
+    craters = pd.DataFrame({"x_m": [0.0, 30.0, 0.0], "y_m": [0.0, 30.0, 0.0], "diameter_m": [20.0, 1.0, 20.0],
+                            "depth_m": np.array([np.nan, np.nan, 2.5], np.float32)})
+    out = fill_depths(craters, [(path, 0.1)], DepthConfig())
+    assert out.depth_m[0] == pytest.approx(4.0, abs=0.2) and out.sigma_depth_m[0] == pytest.approx(0.1 * 2 ** 0.5)
+    assert np.isnan(out.depth_m[1])  # 2 DEM pixels across: too small
+    assert out.depth_m[2] == 2.5 and list(out.depth_source) == ["dem.tif", "", "detector"]
+
+
+def test_code_change_reruns(tmp_path, monkeypatch):
+    module = tmp_path / "mod_under_test.py"
+    module.write_text("VALUE = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    stages = [Stage("a", _writer("x", []), code=("mod_under_test",))]
+    assert run_stages(stages, tmp_path / "b")[0].status == "ran"
+    assert run_stages(stages, tmp_path / "b")[0].status == "skipped"
+    module.write_text("VALUE = 2\n")
+    assert run_stages(stages, tmp_path / "b")[0].status == "ran"
+    with pytest.raises(StageError, match="no_such_module"):
+        run_stages([Stage("a", _writer("x", []), code=("no_such_module",))], tmp_path / "b")

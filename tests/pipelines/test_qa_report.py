@@ -6,7 +6,6 @@ import re
 import shutil
 import subprocess
 import tempfile
-from pathlib import Path
 
 import pytest
 from fixtures.fake_site import disc_detector, fake_ortho_builder, make_fake_site

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from sim.reflectance import HapkeParams, hapke, lambert, lunar_lambert
-from sim.render import render_ortho
+from sim.render import level_ground, render_ortho
 
 
 def _hapke_smooth_reference(i_deg, e_deg, g_deg, w, b, c, b0, h):
@@ -68,13 +68,16 @@ def test_render_of_tilted_plane_matches_model(model):
     x = np.arange(64) * res
     height = np.tile(np.tan(slope) * x, (64, 1)).astype(np.float32)       # rises to the east
     sun_az, sun_inc = 270.0, 40.0                                          # sun in the west
-    out = render_ortho(height, res, sun_az, sun_inc, model=model, shadows=False)
+    out = render_ortho(height, res, sun_az, sun_inc, model=model, shadows=False, fill=0.0)
     normal = np.array([-np.sin(slope), 0.0, np.cos(slope)])
     sun = np.array([-np.sin(np.radians(sun_inc)), 0.0, np.cos(np.radians(sun_inc))])
     from sim.reflectance import reflectance
 
     want = reflectance(model, normal @ sun, normal[2], sun[2])
     assert float(np.median(out[8:-8, 8:-8])) == pytest.approx(float(want), rel=1e-4)
+    # fill light adds a constant fraction of the level-ground I/F
+    filled = render_ortho(height, res, sun_az, sun_inc, model=model, shadows=False, fill=0.03)
+    assert float(np.median(filled - out)) == pytest.approx(0.03 * level_ground(model, sun_inc), rel=1e-3)
 
 
 def test_bad_photometric_parameters():

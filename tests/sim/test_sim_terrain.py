@@ -60,10 +60,25 @@ def test_crater_density_matches_sfd():
 
 
 def test_default_sfd_consistent_with_real_counts(shared_data):
-    diam, area = read_scc(shared_data / "crater_counts" / "CE-6 8-km vicinity.scc")
-    observed = cumulative_density(diam, area, np.array([100.0, 200.0]))
-    model = SizeFrequency().cumulative(np.array([100.0, 200.0]))
-    np.testing.assert_allclose(model, observed, rtol=0.3)
+    import pandas as pd
+
+    labels = sorted((shared_data / "lro_nac_ce4" / "train").glob("*.txt"))
+    assert labels
+    diam = np.concatenate([pd.read_csv(f, sep=None, engine="python").iloc[:, 3].to_numpy() * 0.5 for f in labels])
+    bins = np.array([5.0, 10.0, 20.0, 50.0])
+    observed = cumulative_density(diam, len(labels) * 0.16, bins)        # 800 px x 0.5 m tiles
+    np.testing.assert_allclose(SizeFrequency().cumulative(bins), observed, rtol=0.3)
+    d6, area6 = read_scc(shared_data / "crater_counts" / "CE-6 8-km vicinity.scc")
+    n200 = cumulative_density(d6, area6, np.array([200.0]))[0]
+    assert SizeFrequency().cumulative(200.0) == pytest.approx(n200, rel=0.3)
+
+
+def test_sfd_sampling_follows_the_curve():
+    sfd = SizeFrequency()
+    d = sfd.sample(50.0, 2.0, 200.0, np.random.default_rng(0))
+    for lo in (2.0, 6.0, 20.0, 60.0):
+        want = (sfd.cumulative(lo) - sfd.cumulative(200.0)) * 50.0
+        assert np.sum(d >= lo) == pytest.approx(want, rel=4.0 / np.sqrt(want) + 0.01)
 
 
 def test_deterministic_for_a_seed():

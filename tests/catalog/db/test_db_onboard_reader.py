@@ -103,3 +103,10 @@ def test_500m_tile_of_10k_craters_reads_within_10ms(tmp_path, crs, make_craters)
         read_craters(tmp_path / "cat", bbox)
         times.append(time.perf_counter() - t0)
     assert min(times) < 0.010, f"best of 15 reads took {min(times) * 1e3:.1f} ms"
+
+
+def test_crater_map_loads_a_catalog(catalog_dir, craters):
+    crater_map = pytest.importorskip("onboard.crater_map")
+    cmap = crater_map.CraterMap.from_parquet(catalog_dir, bbox=(-200.0, -200.0, 200.0, 200.0))
+    inside = craters.x_m.between(-200, 200) & craters.y_m.between(-200, 200)
+    assert len(cmap) == int(inside.sum())

@@ -1,0 +1,190 @@
+"""``python -m catalog.detect.evaluate``: detector scores on held-out data, printed and saved as JSON.
+
+Sections: held-out sim sites (image only, and image + DTM), the NAC validation tiles, LOLA LDEM_4
+vs Head et al. 2010, the independent metre-scale DEM generator, and end-to-end speed. Matching
+rule and "don't care" handling: ``catalog.detect.matching`` and ``catalog.detect.scoring``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+
+from catalog.atomic import write_text_atomic
+from catalog.detect.eval_sets import (Scene, eval_terrain_scenes, lola_scene, nac_scenes, nac_val_tiles,
+                                      sim_scenes)
+from catalog.detect.pipeline import detect_craters
+from catalog.detect.scoring import ScoredSet, score_scene, summarize
+
+LOG = logging.getLogger(__name__)
+REPO_ROOT = Path(__file__).resolve().parents[2]
+SHARED_DATA = REPO_ROOT.parent / "shared" / "data"
+
+#: (section, metric key, comparison, threshold) from issue 4
+TARGETS = [
+    ("nac_fused", "f1", ">=", 0.80),
+    ("eval_terrain_dem", "recall", ">=", 0.85), ("eval_terrain_dem", "precision", ">=", 0.80),
+    ("lola_dem", "recall", ">=", 0.85), ("lola_dem", "precision", ">=", 0.80),
+    ("sim_fused_image", "f1", ">=", 0.95), ("sim_fused_image", "diameter_error_rel_median_abs", "<=", 0.05),
+    ("sim_fused_image", "depth_error_rel_median_abs", "<=", 0.30),
+    ("sim_fused_image_dtm", "depth_error_rel_median_abs", "<=", 0.15),
+    ("speed", "mpx_per_s", ">=", 2.0),
+]
+
+
+def run_scene(scene: Scene, method: str) -> tuple[ScoredSet, float]:
+    """Detect on one scene and score it; returns the scored set and the detection wall time (s)."""
+    start = time.perf_counter()
+    found = detect_craters(image=scene.image, dem=scene.dem, resolution_m=None if scene.crs else scene.resolution_m,
+                           sun_azimuth_deg=scene.sun_azimuth_deg, sun_incidence_deg=scene.sun_incidence_deg,
+                           method=method, transform=scene.transform, crs=scene.crs)
+    elapsed = time.perf_counter() - start
+    det = found[["image_col_px", "image_row_px", "image_diameter_px"]].to_numpy(float)
+    det_keep = det[:, 2] >= scene.min_det_px
+    if scene.det_region is not None:
+        det_keep &= scene.det_region(det)
+    truth = scene.truth
+    if scene.metric is not None:
+        det, truth = scene.metric(det), scene.metric(truth)
+    depth_px = found["depth_m"].to_numpy(float) / scene.resolution_m
+    scored = score_scene(det, found["confidence"].to_numpy(float), truth, scene.truth_keep, det_keep,
+                         det_depth=depth_px, truth_depth=scene.truth_depth_px)
+    return scored, elapsed
+
+
+def evaluate_section(scenes: Iterable[Scene], method: str, name: str) -> dict:
+    """Score ``method`` on every scene; the summary adds per-scene F1 and timings."""
+    scored, per_scene = [], []
+    for scene in scenes:
+        s, elapsed = run_scene(scene, method)
+        one = summarize([s])
+        per_scene.append({"scene": scene.name, "f1": one["f1"], "precision": one["precision"],
+                          "recall": one["recall"], "seconds": round(elapsed, 2), **scene.info})
+        LOG.info("%s %s: P=%.3f R=%.3f F1=%.3f (%.1f s)", name, scene.name, one["precision"], one["recall"],
+                 one["f1"], elapsed)
+        scored.append(s)
+    summary = summarize(scored)
+    summary["method"] = method
+    summary["scenes"] = per_scene
+    summary["median_scene_f1"] = float(np.median([p["f1"] for p in per_scene])) if per_scene else None
+    return summary
+
+
+def measure_speed(size_px: int = 2000, repeats: int = 2) -> dict:
+    """Fused detection wall and CPU time on a sim image of ``size_px``^2 at 0.5 m/px (1 km^2 for 2000)."""
+    from sim.orbital import orbital_image
+    from sim.terrain import TerrainConfig, make_terrain
+    terrain = make_terrain(TerrainConfig(size_m=size_px * 0.5, res_m=0.5), seed=9999)
+    image, _ = orbital_image(terrain, 0.5, 135.0, 70.0, seed=9999)
+    walls, cpus = [], []
+    for _ in range(repeats):
+        wall, cpu = time.perf_counter(), time.process_time()
+        detect_craters(image=image, resolution_m=0.5, sun_azimuth_deg=135.0, sun_incidence_deg=70.0, method="fused")
+        walls.append(time.perf_counter() - wall)
+        cpus.append(time.process_time() - cpu)
+    mpx = image.size / 1e6
+    load = _load_average()
+    return {"image_px": list(image.shape), "wall_s_median": float(np.median(walls)),
+            "cpu_s_median": float(np.median(cpus)), "mpx_per_s": mpx / float(np.median(walls)),
+            "mpx_per_cpu_s": mpx / float(np.median(cpus)), "load_average_1min": load}
+
+
+def _load_average() -> float | None:
+    try:
+        return float(Path("/proc/loadavg").read_text().split()[0])
+    except OSError:
+        return None
+
+
+def _format_section(name: str, s: dict) -> str:
+    lines = [f"== {name} ({s['method']}, {s['n_scenes']} scenes) ==",
+             f"P {s['precision']:.3f}  R {s['recall']:.3f}  F1 {s['f1']:.3f}  | box-IoU rule: "
+             + (f"P {s['box_precision']:.3f} R {s['box_recall']:.3f} F1 {s['box_f1']:.3f}"
+                if s.get("box_f1") is not None else "n/a"),
+             f"truth {s['n_truth']}, detections {s['n_det']}, matched {s['n_tp']}; median centre error "
+             f"{_fmt(s['centre_error_rel_median'])} D, |dD|/D {_fmt(s['diameter_error_rel_median_abs'])} "
+             f"(bias {_fmt(s['diameter_error_rel_median'])}), |d depth|/depth {_fmt(s['depth_error_rel_median_abs'])}"
+             f" (n={s['n_depth']})",
+             f"{'D px':>12} {'n_truth':>8} {'n_det':>6} {'P':>6} {'R':>6} {'F1':>6}"]
+    for row in s["by_diameter_px"]:
+        hi = "inf" if row["d_max"] is None else f"{row['d_max']:.0f}"
+        lines.append(f"{row['d_min']:>6.0f}-{hi:<5} {row['n_truth']:>8} {row['n_det']:>6} {_fmt(row['precision']):>6} "
+                     f"{_fmt(row['recall']):>6} {_fmt(row['f1']):>6}")
+    return "\n".join(lines)
+
+
+def _fmt(value: float | None) -> str:
+    return "-" if value is None else f"{value:.3f}"
+
+
+def _cnn_available() -> bool:
+    from catalog.detect.pipeline import _cnn_detector
+    try:
+        _cnn_detector(None)
+        return True
+    except (ImportError, FileNotFoundError):
+        return False
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run every evaluation section whose data is present; write the JSON report."""
+    parser = argparse.ArgumentParser(prog="python -m catalog.detect.evaluate", description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="build/bench/detect.json", help="JSON report path")
+    parser.add_argument("--quick", action="store_true", help="fewer scenes (a few minutes)")
+    parser.add_argument("--sections", default="sim,nac,lola,eval_terrain,speed",
+                        help="comma-separated subset of sim,nac,lola,eval_terrain,speed")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    logging.getLogger("catalog.detect.classical_image").setLevel(logging.WARNING)
+    wanted = set(args.sections.split(","))
+    n_sim, n_terrain = (2, 3) if args.quick else (6, 10)
+    fused = "fused" if _cnn_available() else "classical"
+    if fused == "classical":
+        LOG.warning("CNN weights absent: 'fused' sections run the classical detectors only")
+    report: dict = {"quick": args.quick, "fused_method": fused}
+    if "sim" in wanted:
+        report["sim_fused_image"] = evaluate_section(sim_scenes(n_sim), fused, "sim")
+        report["sim_fused_image_dtm"] = evaluate_section(sim_scenes(n_sim, with_dtm=True), fused, "sim+dtm")
+    nac_dir = SHARED_DATA / "lro_nac_ce4" / "train"
+    if "nac" in wanted and nac_dir.is_dir():
+        tiles = nac_val_tiles(REPO_ROOT)
+        report["nac_tiles"] = tiles
+        report["nac_fused"] = evaluate_section(nac_scenes(nac_dir, tiles), fused, "nac")
+        if fused != "classical":
+            report["nac_classical"] = evaluate_section(nac_scenes(nac_dir, tiles), "classical", "nac")
+    lola_dir = SHARED_DATA / "lola"
+    if "lola" in wanted and lola_dir.is_dir():
+        report["lola_dem"] = evaluate_section([lola_scene(lola_dir)], "classical", "lola")
+    if "eval_terrain" in wanted:
+        report["eval_terrain_dem"] = evaluate_section(eval_terrain_scenes(n_terrain), "classical", "eval-terrain")
+    if "speed" in wanted:
+        report["speed"] = measure_speed(repeats=1 if args.quick else 3)
+    for name, section in report.items():
+        if isinstance(section, dict) and "by_diameter_px" in section:
+            print(_format_section(name, section))
+    if "speed" in report:
+        sp = report["speed"]
+        print(f"== speed == {sp['image_px']} px fused: {sp['wall_s_median']:.2f} s wall ({sp['mpx_per_s']:.2f} Mpx/s), "
+              f"{sp['cpu_s_median']:.2f} s CPU, load average {sp['load_average_1min']}")
+    report["targets"] = []
+    print("== targets ==")
+    for section, key, op, threshold in TARGETS:
+        value = report.get(section, {}).get(key)
+        met = None if value is None else (value >= threshold if op == ">=" else value <= threshold)
+        report["targets"].append({"section": section, "metric": key, "target": f"{op} {threshold}",
+                                  "value": value, "met": met})
+        print(f"{section:>22} {key:<32} {op} {threshold:<5} measured {_fmt(value):>7}  "
+              f"{'MET' if met else ('not met' if met is not None else 'not run')}")
+    write_text_atomic(args.out, json.dumps(report, indent=2, default=float))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,76 @@
+"""Circle IoU / NMS, pixel grids (equirectangular anisotropy, wrap) and fusion."""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from affine import Affine
+from rasterio.transform import from_origin
+
+from catalog.crs import MOON_RADIUS_M, site_crs
+from catalog.detect.circles import circle_iou, nms_groups
+from catalog.detect.fusion import fuse
+from catalog.detect.grid import PixelGrid
+
+
+def test_circle_iou_analytic():
+    a = np.array([0.0, 0.0, 2.0])
+    assert circle_iou(a, a) == pytest.approx(1.0)
+    assert circle_iou(a, [5.0, 0.0, 2.0]) == 0.0
+    assert circle_iou(a, [0.0, 0.0, 4.0]) == pytest.approx(0.25)  # nested: area ratio
+    # two unit circles one radius apart: lens area 2*pi/3 - sqrt(3)/2
+    lens = 2 * np.pi / 3 - np.sqrt(3) / 2
+    assert circle_iou(a, [1.0, 0.0, 2.0]) == pytest.approx(lens / (2 * np.pi - lens))
+
+
+def test_nms_groups_keeps_best_and_lists_members():
+    circles = np.array([[0, 0, 10], [1, 0, 10], [50, 50, 10], [0.5, 0, 30]], float)
+    groups = nms_groups(circles, np.array([0.5, 0.9, 0.7, 0.8]), 0.5)
+    assert [g[0] for g in groups] == [1, 3, 2]
+    assert sorted(groups[0].tolist()) == [0, 1]  # the 30 px circle overlaps them with IoU ~0.11 only
+
+
+def test_grid_equirectangular_and_site():
+    deg = 0.25
+    geographic = PixelGrid.build((720, 1440), transform=Affine(deg, 0, 0, 0, -deg, 90), crs="IAU_2015:30100")
+    lat = 90 - (np.arange(720) + 0.5) * deg
+    np.testing.assert_allclose(geographic.x_scale, np.cos(np.radians(lat)), atol=1e-9)
+    assert geographic.wraps
+    assert geographic.resolution_m == pytest.approx(np.radians(deg) * MOON_RADIUS_M)
+    assert not geographic.searchable_rows()[0] and geographic.searchable_rows()[360]
+    site = PixelGrid.build((100, 100), transform=from_origin(-25, 25, 0.5, 0.5), crs=site_crs(177.6, -45.4))
+    assert site.x_scale is None and not site.wraps and site.resolution_m == pytest.approx(0.5, rel=1e-6)
+    lon, lat = site.to_lonlat(np.array([49.5]), np.array([49.5]))  # the site centre
+    assert lon[0] == pytest.approx(177.6, abs=1e-6) and lat[0] == pytest.approx(-45.4, abs=1e-6)
+    with pytest.raises(ValueError, match="^resolution_m"):
+        PixelGrid.build((100, 100), resolution_m=2.0, transform=from_origin(-25, 25, 0.5, 0.5),
+                        crs=site_crs(177.6, -45.4))
+    with pytest.raises(ValueError, match="^resolution_m"):
+        PixelGrid.build((100, 100))
+
+
+def test_fusion_agreement_and_provenance():
+    cnn = pd.DataFrame({"image_col_px": [10.0, 100.0], "image_row_px": [10.0, 100.0],
+                        "image_diameter_px": [20.0, 12.0], "confidence": [0.6, 0.5]})
+    dem = pd.DataFrame({"image_col_px": [11.0], "image_row_px": [10.0], "image_diameter_px": [21.0],
+                        "confidence": [0.5], "depth_px": [3.0], "sigma_xy_px": [0.2], "sigma_diameter_px": [0.3]})
+    out = fuse({"cnn": cnn, "dem": dem}).set_index("detector")
+    assert set(out.index) == {"cnn+dem", "cnn"}
+    both = out.loc["cnn+dem"]
+    assert both["confidence"] == pytest.approx(1 - 0.4 * 0.5)  # agreement raises it above either
+    assert both["image_col_px"] == 11.0 and both["depth_px"] == 3.0  # geometry from the rim-fitted DEM
+    assert np.isnan(out.loc["cnn", "depth_px"])
+    with pytest.raises(ValueError, match="^tables"):
+        fuse({"hough": cnn})
+    assert len(fuse({"cnn": cnn.iloc[:0]})) == 0
+
+
+def test_fusion_drops_weak_unconfirmed_classical_detections_when_the_cnn_ran():
+    cnn = pd.DataFrame({"image_col_px": [10.0], "image_row_px": [10.0], "image_diameter_px": [20.0],
+                        "confidence": [0.9]})
+    shadow = pd.DataFrame({"image_col_px": [10.0, 200.0, 300.0], "image_row_px": [10.0, 200.0, 300.0],
+                           "image_diameter_px": [20.0, 15.0, 15.0], "confidence": [0.2, 0.3, 0.7]})
+    out = fuse({"cnn": cnn, "shadow": shadow})
+    assert sorted(out["detector"]) == ["cnn+shadow", "shadow"]
+    assert out.loc[out["detector"] == "shadow", "confidence"].item() == 0.7
+    assert len(fuse({"shadow": shadow})) == 3  # classical-only runs keep everything

@@ -1,0 +1,57 @@
+"""``pipelines.traverse``: the closed-loop run end to end on a tiny synthetic site.
+
+The catalog is a STAND-IN written from the site's truth table in the test's temporary build root; the real
+pipeline reads the catalog that ``make map`` built.
+"""
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+
+from catalog.crs import site_crs
+from catalog.db import write_catalog
+from pipelines.traverse import TraverseRunConfig, run_traverse
+from sim.descent import DescentConfig
+from sim.site import SiteConfig, make_site
+
+KEYS = {"position_err_median_m", "position_err_p997_m", "heading_err_p997_deg", "dead_reckoning_final_m",
+        "distance_m", "cycle_ms_median"}
+
+
+@pytest.fixture(scope="module")
+def build_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("build")
+    cfg = SiteConfig(size_m=120.0, res_m=0.25, nac_res_m=0.5, nac_coarse_res_m=1.25, dtm_res_m=2.0, seed=11,
+                     descent=DescentConfig(n_frames=1, altitude_end_m=100.0))
+    make_site(root / "tiny" / "site", cfg)
+    truth = pd.read_parquet(root / "tiny" / "site" / "truth" / "craters.parquet")
+    standin = truth[truth.diameter_m >= 3.0][["x_m", "y_m", "diameter_m", "depth_m"]].assign(sigma_xy_m=0.2)
+    write_catalog(standin, root / "tiny" / "catalog", site_crs(cfg.lon0_deg, cfg.lat0_deg),
+                  extent_m=(-60.0, -60.0, 60.0, 60.0))
+    return root
+
+
+@pytest.mark.parametrize("sensors", [("lidar",), pytest.param(("lidar", "stereo"), marks=pytest.mark.slow)])
+def test_traverse_writes_summary_and_plots(build_root, sensors):
+    cfg = TraverseRunConfig(steps=3, step_m=2.0, sensors=sensors)
+    summary = run_traverse("tiny", cfg, build_root=build_root)
+    out = build_root / "tiny" / "traverse"
+    on_disk = json.loads((out / "summary.json").read_text())
+    for sensor in sensors:
+        for loc in ("pf", "parametric"):
+            m = on_disk[sensor][loc]
+            assert KEYS <= set(m)
+            assert 0 <= m["position_err_median_m"] <= m["position_err_p997_m"] < 20.0
+            assert 5.0 < m["distance_m"] < 7.0
+    assert summary["lidar"]["pf"] == on_disk["lidar"]["pf"]
+    for png in ("traverse.png", "error_vs_distance.png"):
+        assert (out / png).stat().st_size > 10_000
+
+
+def test_missing_catalog_is_a_clear_error(tmp_path):
+    with pytest.raises(FileNotFoundError, match="make map SITE=absent"):
+        run_traverse("absent", TraverseRunConfig(steps=1), build_root=tmp_path)
+    with pytest.raises(ValueError, match="sensors"):
+        TraverseRunConfig(sensors=("radar",))
