@@ -29,6 +29,8 @@ class MeasurementConfig:
     """Detection error model and lookup-table layout.
 
     position_sigma_m: 1-sigma detection position error used when detections carry no 4th column (m).
+    catalog_error_sightings: sightings of one crater over which its fixed catalog error does not average out
+        (sets the likelihood tempering of ``tempering``).
     diameter_sigma_m, diameter_sigma_rel: detection diameter error, absolute (m) and relative, in quadrature.
     clutter_per_m2: density of unexplained detections relative to the matched-crater density (1/m^2): sets how far
         a detection may sit from every catalog crater before it counts as clutter (about 3 sigma by default).
@@ -38,6 +40,7 @@ class MeasurementConfig:
     """
 
     position_sigma_m: float = 3.0
+    catalog_error_sightings: float = 10.0
     diameter_sigma_m: float = 1.0
     diameter_sigma_rel: float = 0.05
     clutter_per_m2: float = 1e-4
@@ -45,6 +48,15 @@ class MeasurementConfig:
     res_m: float = 0.5
     half_size_m: float = 80.0
     max_cells: int = 12_000_000
+
+    def tempering(self, var_det: float, var_cat: float) -> float:
+        """Exponent (0, 1] on the detection likelihood for detection / catalog position variances (m^2).
+
+        A catalog error repeats at every sighting of a crater, so sightings are not independent: the exponent is
+        the ratio of the true to the assumed information of ``catalog_error_sightings`` sightings (1 when the
+        catalog is exact).
+        """
+        return (var_det + var_cat) / (var_det + self.catalog_error_sightings * var_cat)
 
     def diameter_sigma(self, diameter: np.ndarray) -> np.ndarray:
         """1-sigma diameter error (m) of a detection of a crater of ``diameter`` (m)."""

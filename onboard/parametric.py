@@ -54,11 +54,11 @@ class _MixtureCost:
     """Negative log posterior of the pose and its analytic derivatives for one set of detections."""
 
     def __init__(self, z: np.ndarray, cat_xy: np.ndarray, log_w: np.ndarray, s2: np.ndarray, clutter: float,
-                 prior_mean: np.ndarray, prior_info: np.ndarray) -> None:
+                 prior_mean: np.ndarray, prior_info: np.ndarray, data_weight: float = 1.0) -> None:
         self.z, self.c, self.s2 = z, cat_xy, s2            # (k, 2), (m, 2), (k, m)
         self.log_w = log_w - np.log(2.0 * np.pi * s2)      # (k, m): log weight and Gaussian normaliser
         self.log_clutter = float(np.log(clutter))
-        self.mu, self.info = prior_mean, prior_info
+        self.mu, self.info, self.alpha = prior_mean, prior_info, data_weight  # alpha: likelihood exponent
         self._key: bytes | None = None
 
     def _eval(self, th: np.ndarray) -> None:
@@ -78,10 +78,10 @@ class _MixtureCost:
         self.p_clutter = np.exp(self.log_clutter - top) / denom
         dth = th - self.mu
         dth[2] = wrap_angle(dth[2])
-        self.f = float(-(top + np.log(denom)).sum() + 0.5 * dth @ self.info @ dth)
+        self.f = float(-self.alpha * (top + np.log(denom)).sum() + 0.5 * dth @ self.info @ dth)
         g = -np.concatenate([u, (u * v[:, None, :]).sum(axis=2, keepdims=True)], axis=2) / self.s2[..., None]
         gbar = np.einsum("km,kmi->ki", p, g)                 # (k, 3)
-        self.grad = -gbar.sum(axis=0) + self.info @ dth
+        self.grad = -self.alpha * gbar.sum(axis=0) + self.info @ dth
         # Hessian of each e_ab: -(1/S) [[1, 0, v_x], [0, 1, v_y], [v_x, v_y, |v|^2 - u . Rz]]
         hm = np.zeros(g.shape[:2] + (3, 3))
         hm[..., 0, 0] = hm[..., 1, 1] = 1.0
@@ -90,7 +90,7 @@ class _MixtureCost:
         hm[..., 2, 2] = (v**2).sum(axis=1)[:, None] - (u * rz[:, None, :]).sum(axis=2)
         hm /= -self.s2[..., None, None]
         outer = np.einsum("km,kmi,kmj->ij", p, g, g) + np.einsum("km,kmij->ij", p, hm)
-        self.hess = -(outer - np.einsum("ki,kj->ij", gbar, gbar)) + self.info
+        self.hess = -self.alpha * (outer - np.einsum("ki,kj->ij", gbar, gbar)) + self.info
 
     def fun(self, th: np.ndarray) -> tuple[float, np.ndarray]:
         """Cost (nats) and its gradient at ``th``."""
@@ -186,8 +186,9 @@ class ParametricLocalizer:
               + self.cmap.sigma[idx][None, :] ** 2)
         sd = meas.diameter_sigma(d_cat)[None, :]
         log_w = -0.5 * ((det[:, 2, None] - d_cat[None, :]) / sd) ** 2 - np.log(np.sqrt(2.0 * np.pi) * sd)
+        alpha = meas.tempering(float(np.median(sig_det)) ** 2, float(np.median(self.cmap.sigma[idx])) ** 2)
         return _MixtureCost(det[:, :2], self.cmap.xy[idx], log_w, s2, cfg.clutter, self.mean.copy(),
-                            np.linalg.inv(self.cov))
+                            np.linalg.inv(self.cov), alpha)
 
     def estimate(self) -> Estimate:
         """MAP pose, Laplace covariance (m^2, m^2, rad^2) and status ("lost" during global search or wide spread)."""

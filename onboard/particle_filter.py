@@ -74,6 +74,7 @@ class ParticleFilter:
         self.particles = np.zeros((self.n, 3))
         self.log_w = np.zeros(self.n)
         self._w: np.ndarray | None = None
+        self._alpha = 1.0
         cov = check_prior(prior, prior_sigma)
         self._start(prior.as_array(), cov)
 
@@ -135,7 +136,7 @@ class ParticleFilter:
             self._update(det)
             return
         ll = fld.log_likelihood(self.particles[:, 0], self.particles[:, 1], self.particles[:, 2], det)
-        self.log_w += ll.sum(axis=1)
+        self.log_w += self._alpha * ll.sum(axis=1)
         self.log_w -= self.log_w.max()
         self._w = None
         best = int(np.argmax(self.log_w))
@@ -152,7 +153,7 @@ class ParticleFilter:
         sig_det = np.nanmedian(det[:, 3]) if np.isfinite(det[:, 3]).any() else meas.position_sigma_m
         reach = float(np.hypot(det[:, 0], det[:, 1]).max())
         lo, hi = self.particles[:, :2].min(axis=0) - reach, self.particles[:, :2].max(axis=0) + reach
-        sigma = self._kernel_sigma(sig_det, lo, hi)
+        sigma, self._alpha = self._error_model(sig_det, lo, hi)
         fld = self._field
         if fld is None or not fld.contains(lo[0], lo[1], hi[0], hi[1]) or abs(fld.sigma_m / sigma - 1.0) > 0.15:
             if not self._covered(self._moments(self._weights())[1]):
@@ -162,11 +163,12 @@ class ParticleFilter:
             fld = self._field = LikelihoodField(self.cmap, center, half, sigma, meas)
         return fld
 
-    def _kernel_sigma(self, sig_det: float, lo: np.ndarray, hi: np.ndarray) -> float:
-        """Detection and catalog position errors combined (m) for the craters in the box lo-hi."""
+    def _error_model(self, sig_det: float, lo: np.ndarray, hi: np.ndarray) -> tuple[float, float]:
+        """Kernel sigma (m: detection and catalog errors combined) and likelihood exponent for the box lo-hi."""
         idx = self.cmap.query_bbox(lo[0], lo[1], hi[0], hi[1])
-        sig_cat = float(np.median(self.cmap.sigma[idx])) if len(idx) else 0.0
-        return float(np.hypot(sig_det, sig_cat))
+        var_cat = float(np.median(self.cmap.sigma[idx])) ** 2 if len(idx) else 0.0
+        var_det = float(sig_det) ** 2
+        return float(np.sqrt(var_det + var_cat)), self.config.measurement.tempering(var_det, var_cat)
 
     def _weights(self) -> np.ndarray:
         """Normalised particle weights (cached until the log-weights change)."""

@@ -25,7 +25,8 @@ from catalog.db.evaluate import compare_to_truth
 from catalog.detect.matching import MatchConfig
 from pipelines.stage_config import MapConfig, load_map_config
 from pipelines.stage_depth import fill_depths
-from pipelines.stage_detect import DEFAULT_DETECTOR, DetectJob, LazyCluster, detect_raster, lazy_cluster
+from pipelines.stage_detect import (DEFAULT_DETECTOR, DetectJob, LazyCluster, detect_raster, detector_name,
+                                    empty_detections, lazy_cluster)
 from pipelines.stage_merge import merge_sources
 from pipelines.stage_ortho import (COVERAGE_TIF, ORTHO_DEM_TIF, ORTHO_TIF, OrthoBuilder, build_ortho_default,
                                    coverage_sampler, fully_covered, has_ortho, run_ortho)
@@ -54,8 +55,8 @@ def build_stages(config: MapConfig, cluster: LazyCluster, detector: str | Callab
     """The stage list of a site build. ``detector`` / ``ortho_builder`` default to ``catalog.detect`` and
     ``catalog.ortho``; tests inject stand-ins."""
     spec = config.site
-    detector_name = detector if isinstance(detector, str) else f"{detector.__module__}:{detector.__qualname__}"
-    detect_code = ("pipelines.stage_detect", detector_name.partition(":")[0])
+    name = detector_name(detector)
+    detect_code = ("pipelines.stage_detect", name.partition(":")[0])
     weights = tuple(sorted(p for p in MODELS_DIR.glob("*") if p.is_file())) if detector == DEFAULT_DETECTOR else ()
 
     def site(ctx: StageContext) -> dict[str, Any]:
@@ -77,7 +78,7 @@ def build_stages(config: MapConfig, cluster: LazyCluster, detector: str | Callab
         ortho_dir = ctx.upstream("ortho")
         inputs = load_site_inputs(ctx.upstream("site"))
         if not has_ortho(ortho_dir):
-            found = pd.DataFrame({c: pd.Series(dtype=float) for c in ("x_m", "y_m", "diameter_m")})
+            found = empty_detections()
         else:
             job = DetectJob(str(ortho_dir / ORTHO_TIF), str(ortho_dir / ORTHO_DEM_TIF), inputs.sun_azimuth_deg,
                             inputs.sun_incidence_deg, config.ortho_detect, "descent_ortho",
@@ -117,12 +118,12 @@ def build_stages(config: MapConfig, cluster: LazyCluster, detector: str | Callab
         Stage("site", site, inputs=real_site_files(spec), params={"site": asdict(spec)},
               code=("pipelines.stage_site", "sim") if spec.kind == "synthetic" else ("pipelines.stage_site",)),
         Stage("orbital_detect", orbital_detect, deps=("site",), inputs=weights,
-              params={"detect": asdict(config.orbital_detect), "detector": detector_name}, code=detect_code),
+              params={"detect": asdict(config.orbital_detect), "detector": name}, code=detect_code),
         Stage("ortho", ortho, deps=("site",), params={"ortho": config.ortho, "builder": ortho_builder.__qualname__},
               code=("pipelines.stage_ortho", ortho_builder.__module__)
               + (("catalog.ortho",) if ortho_builder is build_ortho_default else ())),
         Stage("ortho_detect", ortho_detect, deps=("site", "ortho"), inputs=weights,
-              params={"detect": asdict(config.ortho_detect), "detector": detector_name, "coverage": COVERAGE_TIF},
+              params={"detect": asdict(config.ortho_detect), "detector": name, "coverage": COVERAGE_TIF},
               code=detect_code),
         Stage("merge", merge, deps=("orbital_detect", "ortho", "ortho_detect"), params={"merge": asdict(config.merge)},
               code=("pipelines.stage_merge",)),

@@ -37,7 +37,7 @@ from catalog.db.sfd import cumulative_sfd, fit_power_law, r_plot, rollover_diame
 from catalog.detect.matching import MatchConfig, match_detections
 from pipelines.map import BUILD_ROOT, EVAL_MIN_DIAMETER_PX, site_build_dir
 from pipelines.stage_config import load_map_config
-from pipelines.stage_detect import DEFAULT_DETECTOR, read_dem_window, resolve_detector
+from pipelines.stage_detect import DEFAULT_DETECTOR, detector_name, read_dem_window, resolve_detector
 from pipelines.stage_ortho import COVERAGE_TIF, ORTHO_TIF, has_ortho
 from pipelines.stage_site import SiteInputs, load_site_inputs
 from pipelines.stages import Stage, StageContext, StageError, run_stage
@@ -257,7 +257,8 @@ def plot_coverage_and_tiles(inputs: SiteInputs, ortho_dir: Path, manifest: dict,
     return fraction
 
 
-def _html(site: str, numbers: dict[str, Any], figures: list[tuple[str, str]], tables: list[tuple[str, pd.DataFrame]]) -> str:
+def _html(site: str, numbers: dict[str, Any], figures: list[tuple[str, str]],
+          tables: list[tuple[str, pd.DataFrame]]) -> str:
     rows = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(_fmt(v))}</td></tr>" for k, v in numbers.items())
     figs = "".join(f'<figure><img src="{html.escape(src)}" alt="{html.escape(cap)}"><figcaption>{html.escape(cap)}'
                    f"</figcaption></figure>" for cap, src in figures)
@@ -343,13 +344,13 @@ def build_qa_report(site_name: str | Path, build_root: str | Path = BUILD_ROOT,
     the site has not been built: run ``make map`` first).
     """
     build_dir = site_build_dir(load_map_config(site_name).site.name, build_root)
-    name = detector if isinstance(detector, str) else f"{detector.__module__}:{detector.__qualname__}"
 
     def qa(ctx: StageContext) -> dict[str, Any]:
         return write_report(build_dir, ctx.out_dir, resolve_detector(detector), config)
 
-    run_stage(Stage("qa", qa, deps=("site", "ortho", "catalog"), params={"qa": asdict(config), "detector": name},
-                    code=("pipelines.qa", "catalog.db")), build_dir)
+    params = {"qa": asdict(config), "detector": detector_name(detector)}
+    run_stage(Stage("qa", qa, deps=("site", "ortho", "catalog"), params=params, code=("pipelines.qa", "catalog.db")),
+              build_dir)
     return build_dir / "qa" / "index.html"
 
 

@@ -143,7 +143,8 @@ def site_config_path(site: str | Path) -> Path:
     if path.suffix != ".toml":
         path = SITES_DIR / f"{site}.toml"
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: site config not found (sites: {sorted(p.stem for p in SITES_DIR.glob('*.toml'))})")
+        known = sorted(p.stem for p in SITES_DIR.glob("*.toml"))
+        raise FileNotFoundError(f"{path}: site config not found (sites: {known})")
     return path
 
 

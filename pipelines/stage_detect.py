@@ -81,6 +81,11 @@ class DetectJob:
     detector: str | Callable[..., pd.DataFrame] = DEFAULT_DETECTOR
 
 
+def detector_name(detector: str | Callable[..., pd.DataFrame]) -> str:
+    """The ``"module:function"`` path of a detector (part of the detection stages' keys)."""
+    return detector if isinstance(detector, str) else f"{detector.__module__}:{detector.__qualname__}"
+
+
 def resolve_detector(detector: str | Callable[..., pd.DataFrame]) -> Callable[..., pd.DataFrame]:
     """The detector function of a ``"module:function"`` path (or the callable itself)."""
     if callable(detector):
@@ -95,6 +100,11 @@ def read_dem_window(dem_path: str, bounds: tuple[float, float, float, float], sh
         window = from_bounds(*bounds, transform=dem.transform)
         return dem.read(1, window=window, out_shape=shape, resampling=Resampling.bilinear, boundless=True,
                         fill_value=np.nan, masked=False).astype(np.float32)
+
+
+def empty_detections() -> pd.DataFrame:
+    """A detection table with no rows (the columns later stages rely on)."""
+    return pd.DataFrame({c: pd.Series(dtype=float) for c in ("x_m", "y_m", "diameter_m")})
 
 
 def _fill_nodata(image: np.ndarray, dem: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -125,7 +135,7 @@ def detect_tile(job: DetectJob, tile: RasterTile) -> str:
     dem = read_dem_window(job.dem_path, bounds, image.shape) if job.dem_path else None
     image, dem = _fill_nodata(image, dem)
     if image is None:
-        found = pd.DataFrame({c: pd.Series(dtype=float) for c in ("x_m", "y_m", "diameter_m")})
+        found = empty_detections()
     else:
         found = resolve_detector(job.detector)(image, dem, res, sun_azimuth_deg=job.sun_azimuth_deg,
                                                 sun_incidence_deg=job.sun_incidence_deg, method=job.config.method,
@@ -163,7 +173,7 @@ def detect_raster(job: DetectJob, client=None) -> pd.DataFrame:
     frames = [pd.read_parquet(p) for p in paths]
     frames = [f for f in frames if len(f)]
     if not frames:
-        return pd.DataFrame({c: pd.Series(dtype=float) for c in ("x_m", "y_m", "diameter_m")})
+        return empty_detections()
     detections = pd.concat(frames, ignore_index=True)
     return detections.sort_values(["raster_tile", "y_m", "x_m"], kind="stable").reset_index(drop=True)
 

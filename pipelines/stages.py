@@ -1,8 +1,8 @@
 """Resumable, atomic pipeline stages (make-like): each stage writes ``build/NAME/<stage>/`` once.
 
 A stage's *key* hashes its parameters, the content hashes of its external input files and of the
-source code it runs, and the output digests of the stages it depends on. ``<stage>/stage.json`` records the key, the files written
-and a summary; a stage whose key and files are unchanged is skipped. A stage runs in a temporary
+source code it runs, and the output digests of the stages it depends on. ``<stage>/stage.json``
+records the key, the files written and a summary; a stage whose key and files are unchanged is skipped. A stage runs in a temporary
 sibling folder that replaces the old output only on success, so a failing stage leaves every
 earlier output (its own previous one included) intact and raises :class:`StageError` naming it.
 """

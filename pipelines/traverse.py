@@ -5,7 +5,8 @@ and stereo pairs under ``build/NAME/traverse/sim``. For every sensor (lidar, ste
 parametric matcher) the onboard ``Localizer`` then replays the log: odometry + sensor frame -> crater detection ->
 matching against the catalog that the ground pipeline built (``build/NAME/catalog``; never the simulator's truth)
 -> pose. Writes ``summary.json`` (per sensor and localizer: median and 3-sigma position error, 3-sigma heading
-error, dead-reckoning final error, distance, median cycle time), ``traverse.png`` and ``error_vs_distance.png``.
+error, dead-reckoning final error, distance, median cycle CPU time), ``traverse.png`` and ``error_vs_distance.png``.
+Dead reckoning integrates the same odometry from the same initial belief as the localizers.
 """
 from __future__ import annotations
 
@@ -26,7 +27,7 @@ from tqdm import tqdm
 
 from catalog.atomic import atomic_path, write_text_atomic
 from onboard import Pose
-from onboard.geometry import wrap_angle
+from onboard.geometry import compose, wrap_angle
 from onboard.localizer import Localizer, LocalizerConfig
 from onboard.tiles import read_craters
 
@@ -51,8 +52,8 @@ class TraverseRunConfig:
     sensors / localizers: which combinations to run.
     """
 
-    steps: int = 60
-    step_m: float = 2.0
+    steps: int = 40
+    step_m: float = 2.5
     turn_sigma_deg: float = 5.0
     seed: int = 2024
     prior_sigma_m: float = 2.0
@@ -85,16 +86,32 @@ def _sensor_frame(sim_dir: Path, sensor: str, step: int, calib: dict[str, Any]) 
     return {"stereo": (left, right, calib["stereo"])}
 
 
+def _prior_sigma(config: TraverseRunConfig) -> tuple[float, float, float]:
+    return config.prior_sigma_m, config.prior_sigma_m, float(np.radians(config.prior_sigma_deg))
+
+
+def initial_belief(poses: pd.DataFrame, config: TraverseRunConfig) -> Pose:
+    """The initial pose given to every localizer: the true start plus an error drawn from the prior sigma."""
+    draw = np.random.default_rng(config.seed).standard_normal(3) * _prior_sigma(config)
+    start = poses.iloc[0]
+    return Pose(start.x_m + draw[0], start.y_m + draw[1], float(wrap_angle(start.heading_rad + draw[2])))
+
+
+def dead_reckoning(poses: pd.DataFrame, start: Pose) -> np.ndarray:
+    """(N, 3) poses [x_m, y_m, heading_rad] from integrating the logged odometry from ``start`` (the rover's
+    initial belief, so that dead reckoning and the localizers start from the same error)."""
+    out = [start]
+    for row in poses.iloc[1:].itertuples(index=False):
+        out.append(compose(out[-1], row.odom_dx_m, row.odom_dy_m, row.odom_dheading_rad))
+    return np.array([p.as_array() for p in out])
+
+
 def replay(catalog_dir: Path, sim_dir: Path, poses: pd.DataFrame, sensor: str, estimator: str,
            config: TraverseRunConfig) -> pd.DataFrame:
     """Replay the logged drive through one ``Localizer``; one row per step with estimate, errors and timing."""
     calib = json.loads((sim_dir / "calib.json").read_text())
-    rng = np.random.default_rng(config.seed)
-    sig = (config.prior_sigma_m, config.prior_sigma_m, np.radians(config.prior_sigma_deg))
-    start = poses.iloc[0]
-    draw = rng.standard_normal(3) * sig
-    prior = Pose(start.x_m + draw[0], start.y_m + draw[1], float(wrap_angle(start.heading_rad + draw[2])))
-    loc = Localizer(catalog_dir, prior, sig, LocalizerConfig(estimator=estimator, seed=config.seed))
+    loc = Localizer(catalog_dir, initial_belief(poses, config), _prior_sigma(config),
+                    LocalizerConfig(estimator=estimator, seed=config.seed))
     rows = []
     for row in tqdm(poses.itertuples(index=False), total=len(poses), desc=f"{sensor}/{estimator}", unit="step"):
         odo = (row.odom_dx_m, row.odom_dy_m, row.odom_dheading_rad)
@@ -108,15 +125,15 @@ def replay(catalog_dir: Path, sim_dir: Path, poses: pd.DataFrame, sensor: str, e
     return pd.DataFrame(rows)
 
 
-def path_metrics(poses: pd.DataFrame, run: pd.DataFrame) -> dict[str, float]:
-    """The summary metrics of one replay (see the module docstring)."""
+def path_metrics(poses: pd.DataFrame, run: pd.DataFrame, dr: np.ndarray) -> dict[str, float]:
+    """The summary metrics of one replay against the dead-reckoning poses ``dr`` (see the module docstring)."""
     dist = float(np.sum(np.hypot(np.diff(poses.x_m), np.diff(poses.y_m))))
     last = poses.iloc[-1]
     return {"position_err_median_m": float(np.median(run.position_err_m)),
             "position_err_p997_m": float(np.percentile(run.position_err_m, 99.7)),
             "heading_err_p997_deg": float(np.percentile(run.heading_err_deg, 99.7)),
             "position_err_final_m": float(run.position_err_m.iloc[-1]),
-            "dead_reckoning_final_m": float(np.hypot(last.odom_x_m - last.x_m, last.odom_y_m - last.y_m)),
+            "dead_reckoning_final_m": float(np.hypot(dr[-1, 0] - last.x_m, dr[-1, 1] - last.y_m)),
             "distance_m": dist, "cycle_ms_median": float(np.median(run.cycle_ms)),
             "detections_per_step": float(run.n_detections.mean()),
             "lost_fraction": float(np.mean(run.status == "lost"))}
@@ -128,7 +145,8 @@ def _save_png(fig: plt.Figure, path: Path) -> None:
     plt.close(fig)
 
 
-def plot_traverse(poses: pd.DataFrame, runs: dict[str, pd.DataFrame], catalog_dir: Path, path: Path) -> None:
+def plot_traverse(poses: pd.DataFrame, runs: dict[str, pd.DataFrame], dr: np.ndarray, catalog_dir: Path,
+                  path: Path) -> None:
     """Map view: catalog craters, true path, dead reckoning and every localizer's estimates."""
     pad = 40.0
     bbox = (poses.x_m.min() - pad, poses.y_m.min() - pad, poses.x_m.max() + pad, poses.y_m.max() + pad)
@@ -137,7 +155,7 @@ def plot_traverse(poses: pd.DataFrame, runs: dict[str, pd.DataFrame], catalog_di
     for x, y, d in zip(cat["x"], cat["y"], cat["diameter"]):
         ax.add_patch(plt.Circle((x, y), d / 2, fill=False, color="0.6", lw=0.6))
     ax.plot(poses.x_m, poses.y_m, "k-", lw=2, label="truth")
-    ax.plot(poses.odom_x_m, poses.odom_y_m, "k--", lw=1, label="dead reckoning")
+    ax.plot(dr[:, 0], dr[:, 1], "k--", lw=1, label="dead reckoning")
     for name, run in runs.items():
         ax.plot(run.x_m, run.y_m, "-", lw=1, label=name)
     ax.set_xlim(bbox[0], bbox[2])
@@ -150,12 +168,11 @@ def plot_traverse(poses: pd.DataFrame, runs: dict[str, pd.DataFrame], catalog_di
     _save_png(fig, path)
 
 
-def plot_errors(poses: pd.DataFrame, runs: dict[str, pd.DataFrame], path: Path) -> None:
+def plot_errors(poses: pd.DataFrame, runs: dict[str, pd.DataFrame], dr: np.ndarray, path: Path) -> None:
     """Position error vs distance driven for every localizer, with the dead-reckoning error line."""
     dist = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(poses.x_m), np.diff(poses.y_m)))])
-    dr = np.hypot(poses.odom_x_m - poses.x_m, poses.odom_y_m - poses.y_m)
     fig, ax = plt.subplots(figsize=(9, 5))
-    ax.plot(dist, dr, "k--", label="dead reckoning")
+    ax.plot(dist, np.hypot(dr[:, 0] - poses.x_m, dr[:, 1] - poses.y_m), "k--", label="dead reckoning")
     for name, run in runs.items():
         ax.plot(dist[: len(run)], run.position_err_m, label=name)
     ax.set_xlabel("distance driven (m)")
@@ -181,6 +198,7 @@ def run_traverse(site_name: str, config: TraverseRunConfig = TraverseRunConfig()
             raise FileNotFoundError(f"{need}: missing; build the site first with `make map SITE={site_name}`")
     sim_dir = out_dir / "sim"
     poses = simulate_drive(site_dir, sim_dir, config)
+    dr = dead_reckoning(poses, initial_belief(poses, config))
     summary: dict[str, Any] = {"site": site_name, "config": dataclasses.asdict(config)}
     runs: dict[str, pd.DataFrame] = {}
     for sensor in config.sensors:
@@ -188,11 +206,11 @@ def run_traverse(site_name: str, config: TraverseRunConfig = TraverseRunConfig()
         for estimator in config.localizers:
             run = replay(catalog_dir, sim_dir, poses, sensor, estimator, config)
             runs[f"{sensor}/{estimator}"] = run
-            summary[sensor][estimator] = path_metrics(poses, run)
+            summary[sensor][estimator] = path_metrics(poses, run, dr)
             with atomic_path(out_dir / f"steps_{sensor}_{estimator}.csv") as tmp:
                 run.to_csv(tmp, index=False)
-    plot_traverse(poses, runs, catalog_dir, out_dir / "traverse.png")
-    plot_errors(poses, runs, out_dir / "error_vs_distance.png")
+    plot_traverse(poses, runs, dr, catalog_dir, out_dir / "traverse.png")
+    plot_errors(poses, runs, dr, out_dir / "error_vs_distance.png")
     write_text_atomic(out_dir / "summary.json", json.dumps(summary, indent=2))
     return summary
 

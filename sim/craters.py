@@ -120,9 +120,10 @@ def _window(shape: tuple[int, int], col: float, row: float, radius_px: float
 
 
 def stamp_crater(height: np.ndarray, albedo: np.ndarray, bank: ProfileBank, col: float, row: float,
-                 diameter_px: float, depth_px: float, rim_px: float, degradation: float,
+                 diameter_px: float, depth: float, rim: float, degradation: float,
                  floor_fraction: float, albedo_boost: float) -> None:
-    """Superpose one crater in place. Geometry in pixels (heights in pixel units, i.e. metres / res_m)."""
+    """Superpose one crater in place: centre and diameter in pixels, ``depth`` (rim-to-floor) and ``rim`` in the
+    units of ``height`` (metres). Prefer ``sim.terrain.add_crater``, which also records the truth row."""
     radius = 0.5 * diameter_px
     win = _window(height.shape, col, row, RHO_MAX * radius)
     if win is None:
@@ -132,7 +133,7 @@ def stamp_crater(height: np.ndarray, albedo: np.ndarray, bank: ProfileBank, col:
     idx = np.minimum((dist * np.float32((_N_RHO - 1) / (RHO_MAX * radius)) + np.float32(0.5)).astype(np.int32),
                      _N_RHO - 1)
     i, j = bank.index(degradation, floor_fraction)
-    profile = (rim_px * bank.pos[i, j] + (depth_px - rim_px) * bank.neg[i, j]).astype(np.float32)
+    profile = (rim * bank.pos[i, j] + (depth - rim) * bank.neg[i, j]).astype(np.float32)
     z = profile[idx]
     keep = bank.inheritance[idx]
     patch = height[rows, cols]
@@ -145,12 +146,12 @@ def stamp_crater(height: np.ndarray, albedo: np.ndarray, bank: ProfileBank, col:
         albedo[rows, cols] = a + weight * (np.float32(1.0 + albedo_boost) - a)
 
 
-def stamp_boulder(height: np.ndarray, col: float, row: float, diameter_px: float, height_px: float) -> None:
-    """Add one half-ellipsoid boulder in place (geometry in pixels)."""
+def stamp_boulder(height: np.ndarray, col: float, row: float, diameter_px: float, height_m: float) -> None:
+    """Add one half-ellipsoid boulder in place: centre and diameter in pixels, ``height_m`` in height units."""
     radius = 0.5 * diameter_px
     win = _window(height.shape, col, row, radius)
     if win is None:
         return
     rows, cols, dist = win
     bump = np.sqrt(np.clip(1.0 - (dist / np.float32(radius)) ** 2, 0.0, None))
-    height[rows, cols] += np.float32(height_px) * bump
+    height[rows, cols] += np.float32(height_m) * bump

@@ -131,7 +131,9 @@ def compare(real_png: Path, seed: int, out_dir: Path) -> dict:
     inc = fit_incidence(seed, az, shadow_fraction(real))
     sim, sim_craters = synthetic_tile(seed, az, inc)
     tag = real_png.stem.split("_")[0]
-    side = np.hstack([real, np.full((real.shape[0], 8), 255.0), sim]).astype(np.uint8)
+    # a 400 x 400 px (200 m) crop of each: enough to compare, and keeps copied real imagery small
+    crop = (slice(200, 600), slice(200, 600))
+    side = np.hstack([real[crop], np.full((400, 8), 255.0), sim[crop]]).astype(np.uint8)
     with atomic_path(out_dir / f"sim_nac_vs_real_{tag}.png") as tmp:
         cv2.imwrite(str(tmp), side)
     k_r, p_r = radial_psd(real)
@@ -159,7 +161,8 @@ def compare(real_png: Path, seed: int, out_dir: Path) -> dict:
     return {
         "tile": real_png.name, "sun_azimuth_deg": az, "sun_incidence_deg": inc,
         "shadow_fraction": {"real": shadow_fraction(real), "synthetic": shadow_fraction(sim)},
-        "contrast_std": {"real": float(np.std(real / np.median(real))), "synthetic": float(np.std(sim / np.median(sim)))},
+        "contrast_std": {"real": float(np.std(real / np.median(real))),
+                         "synthetic": float(np.std(sim / np.median(sim)))},
         "psd_slope_2_50m": {"real": psd_slope(k_r, p_r), "synthetic": psd_slope(k_s, p_s)},
         "crater_profile_sun_axis": {"real": np.round(crater_r[row], 3).tolist(),
                                     "synthetic": np.round(crater_s[row], 3).tolist()},

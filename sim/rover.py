@@ -21,7 +21,12 @@ from sim.shading import ShadingField
 from sim.terrain import Terrain
 
 
+_MARCH_START_M = 0.2   # horizontal distance of the first ray-march sample from a sensor
+
+
 class PoseLike(Protocol):
+    """Anything with a map-frame position (m) and heading (rad, CCW from +x), e.g. onboard.Pose."""
+
     x: float
     y: float
     heading: float
@@ -105,11 +110,9 @@ def lidar_scan(terrain: Terrain, pose: PoseLike, config: LidarConfig = LidarConf
     rng = np.random.default_rng(seed)
     ground = float(terrain.height_at(pose.x, pose.y))
     z0 = ground + config.mount_height_m
-    azimuth = np.arange(0.0, 360.0, config.azimuth_step_deg)
-    az_rover = np.radians(azimuth)
+    az_rover = np.radians(np.arange(0.0, 360.0, config.azimuth_step_deg))
     elev = config.elevations_rad
-    step = config.march_step_m or 0.5 * terrain.res_m
-    d = march_distances(min(config.min_range_m, 0.5) * 0.5, config.max_range_m, step)
+    d = march_distances(_MARCH_START_M, config.max_range_m, config.march_step_m or 0.5 * terrain.res_m)
     d_hit = column_hits(terrain, pose.x, pose.y, z0, az_rover + pose.heading, np.tan(elev), d)   # (A, B)
     rng_m = d_hit / np.cos(elev)[None, :]
     rng_m = rng_m + config.range_noise_m * rng.standard_normal(rng_m.shape)
@@ -137,7 +140,8 @@ def local_shading(terrain: Terrain, bbox_m: tuple[float, float, float, float], s
     r0, r1 = max(0, int(np.floor(r0))), min(h, int(np.ceil(r1)) + 1)
     c0, c1 = max(0, int(np.floor(c0))), min(w, int(np.ceil(c1)) + 1)
     if r1 - r0 < 2 or c1 - c0 < 2:
-        raise ValueError(f"view window {tuple(round(v, 1) for v in bbox_m)} m is outside the terrain {terrain.bounds_m}")
+        raise ValueError(f"pose: view window {tuple(round(v, 1) for v in bbox_m)} m is outside the terrain "
+                         f"{terrain.bounds_m}")
     return ShadingField(terrain.height[r0:r1, c0:c1], terrain.res_m, terrain.x_west_m + c0 * terrain.res_m,
                         terrain.y_north_m - r0 * terrain.res_m, terrain.albedo[r0:r1, c0:c1],
                         sun_azimuth_deg, sun_incidence_deg, params=params,
@@ -202,8 +206,7 @@ def _render_camera(terrain: Terrain, shading: ShadingField, pose: PoseLike, t_ro
     azimuth = heading + np.arctan2(-xc, 1.0)                # map-frame direction of each column
     horiz = np.sqrt(1.0 + xc * xc)
     tan_e = -yc[None, :] / horiz[:, None]                   # (columns, rows)
-    step = config.march_step_m or 0.5 * terrain.res_m
-    d = march_distances(0.2, config.max_range_m, step)
+    d = march_distances(_MARCH_START_M, config.max_range_m, config.march_step_m or 0.5 * terrain.res_m)
     d_hit = column_hits(terrain, cam_xy[0], cam_xy[1], z0, azimuth, tan_e, d).T.astype(np.float32)  # (rows, cols)
     sky = ~np.isfinite(d_hit)
     d_hit[sky] = 1.0

@@ -146,7 +146,7 @@ def make_terrain(config: TerrainConfig = TerrainConfig(), seed: int = 0) -> Terr
     h_px, w_px = config.shape
     res = config.res_m
     roughness = fbm_field((h_px, w_px), res, config.hurst, config.roughness_corner_m, rng)
-    roughness *= np.float32(config.roughness_m / res)    # work in pixel units until the end
+    roughness *= np.float32(config.roughness_m)
     height = roughness * np.float32(1.0 - config.roughness_post_fraction)
     albedo = 1.0 + np.float32(config.albedo_variation) * _unit_rms(
         fbm_field((h_px, w_px), res, 0.5, config.roughness_corner_m, rng))
@@ -161,15 +161,14 @@ def make_terrain(config: TerrainConfig = TerrainConfig(), seed: int = 0) -> Terr
                     disable=len(craters) < 20000, mininterval=2.0)
     for k, crater in enumerate(progress):
         stamp_crater(height, albedo, bank, cols[k], rows[k], crater.diameter_m / res,
-                     crater.depth_m / res, crater.rim_height_m / res, crater.degradation, floors[k], boost[k])
+                     crater.depth_m, crater.rim_height_m, crater.degradation, floors[k], boost[k])
     boulders = _sample_boulders(config, craters, rng)
     bc = (boulders["x_m"].to_numpy() - x_west) / res - 0.5
     br = (y_north - boulders["y_m"].to_numpy()) / res - 0.5
     for k, boulder in enumerate(boulders.itertuples(index=False)):
-        stamp_boulder(height, bc[k], br[k], boulder.diameter_m / res, boulder.height_m / res)
+        stamp_boulder(height, bc[k], br[k], boulder.diameter_m / res, boulder.height_m)
     height += roughness * np.float32(config.roughness_post_fraction)
     del roughness
-    height *= np.float32(res)
     if config.slope_deg > 0:
         az = np.radians(config.slope_azimuth_deg)
         x = (np.arange(w_px, dtype=np.float32) + 0.5) * res + x_west
@@ -196,12 +195,8 @@ def add_crater(terrain: Terrain, x_m: float, y_m: float, diameter_m: float, degr
     bank = _profile_bank(m)
     depth, rim = float(m.depth_ratio(degradation)) * diameter_m, float(m.rim_ratio(degradation)) * diameter_m
     col, row = terrain.map_to_pixel(x_m, y_m)
-    res = terrain.res_m
-    pixel_height = terrain.height / np.float32(res)
-    stamp_crater(pixel_height, terrain.albedo, bank, float(col), float(row), diameter_m / res, depth / res,
-                 rim / res, degradation, float(m.floor_fraction(diameter_m)),
-                 m.albedo_boost * (1.0 - degradation) ** 2)
-    terrain.height[:] = pixel_height * np.float32(res)
+    stamp_crater(terrain.height, terrain.albedo, bank, float(col), float(row), diameter_m / terrain.res_m, depth,
+                 rim, degradation, float(m.floor_fraction(diameter_m)), m.albedo_boost * (1.0 - degradation) ** 2)
     crater_id = int(terrain.craters.crater_id.max()) + 1 if len(terrain.craters) else 0
     row_df = pd.DataFrame([{"crater_id": crater_id, "x_m": x_m, "y_m": y_m, "diameter_m": diameter_m,
                             "depth_m": depth, "rim_height_m": rim, "degradation": degradation, "age": 0.0}])

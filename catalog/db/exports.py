@@ -15,6 +15,7 @@ from pyproj import CRS
 
 from catalog.atomic import atomic_path, write_text_atomic
 from catalog.crs import MOON_RADIUS_M, map_to_lonlat
+from catalog.db.boxes import box_outline
 from onboard.tiles import check_bbox
 
 SCC_EDGE_POINTS = 16  # vertices per side of the exported area polygon
@@ -49,15 +50,6 @@ def write_robbins_csv(craters: pd.DataFrame, path: str | Path) -> Path:
     return path
 
 
-def _box_outline(bbox: tuple[float, float, float, float]) -> tuple[np.ndarray, np.ndarray]:
-    """Closed outline of a map-frame box, counter-clockwise, SCC_EDGE_POINTS vertices per side (metres)."""
-    xmin, ymin, xmax, ymax = bbox
-    t = np.linspace(0.0, 1.0, SCC_EDGE_POINTS, endpoint=False)
-    xs = np.concatenate([xmin + t * (xmax - xmin), np.full_like(t, xmax), xmax - t * (xmax - xmin), np.full_like(t, xmin)])
-    ys = np.concatenate([np.full_like(t, ymin), ymin + t * (ymax - ymin), np.full_like(t, ymax), ymax - t * (ymax - ymin)])
-    return np.append(xs, xs[0]), np.append(ys, ys[0])
-
-
 def scc_text(craters: pd.DataFrame, site_crs: CRS, bbox: Sequence[float], name: str = "LunarNav area") -> str:
     """craterstats spatial crater count (``.scc``) of the craters centred in ``bbox`` (metres, site CRS).
 
@@ -66,7 +58,7 @@ def scc_text(craters: pd.DataFrame, site_crs: CRS, bbox: Sequence[float], name: 
     """
     box = check_bbox(bbox)
     inside = craters[craters.x_m.between(box[0], box[2]) & craters.y_m.between(box[1], box[3])]
-    xs, ys = _box_outline(box)
+    xs, ys = box_outline(box, SCC_EDGE_POINTS)
     lon, lat = map_to_lonlat(site_crs, xs, ys)
     area_km2 = (box[2] - box[0]) * (box[3] - box[1]) / 1e6
     perimeter_km = 2.0 * ((box[2] - box[0]) + (box[3] - box[1])) / 1000.0

@@ -21,6 +21,7 @@ from pyproj import CRS
 
 from catalog.atomic import atomic_path, write_text_atomic
 from catalog.crs import map_to_lonlat, require_lunar
+from catalog.db.boxes import box_outline
 from catalog.db.geoparquet import geo_metadata, point_bbox, point_wkb
 from catalog.db.validate import check_table
 from onboard.tile_schema import (GEOPARQUET_VERSION, LUNARNAV_METADATA_KEY, MANIFEST_NAME, SCHEMA_VERSION,
@@ -117,12 +118,7 @@ def to_catalog_table(craters: pd.DataFrame, site_crs: CRS, config: CatalogConfig
 
 def _tile_lonlat_bounds(site_crs: CRS, bounds: tuple[float, float, float, float]) -> list[float]:
     """Lon/lat box of a map-frame square, from points along its edges (degrees)."""
-    t = np.linspace(0.0, 1.0, 9)
-    xs = np.concatenate([bounds[0] + t * (bounds[2] - bounds[0]), np.full(9, bounds[2]),
-                         bounds[2] - t * (bounds[2] - bounds[0]), np.full(9, bounds[0])])
-    ys = np.concatenate([np.full(9, bounds[1]), bounds[1] + t * (bounds[3] - bounds[1]),
-                         np.full(9, bounds[3]), bounds[3] - t * (bounds[3] - bounds[1])])
-    lon, lat = map_to_lonlat(site_crs, xs, ys)
+    lon, lat = map_to_lonlat(site_crs, *box_outline(bounds, per_side=8))
     return [float(lon.min()), float(lat.min()), float(lon.max()), float(lat.max())]
 
 

@@ -33,6 +33,7 @@ class DemDetectorConfig:
     confidence_depth_ratio: depth / diameter at which the depth term of the confidence saturates (0.1).
     rim_offset_px: subtracted from every fitted rim radius, pixels (0.0). Bin-averaged DEMs smooth
         the rim cusp, whose steep inner and gentle outer slopes then peak outside the true crest.
+    min_confidence: detections below this confidence are dropped (0.0).
     """
 
     scale_space: ScaleSpaceConfig = field(default_factory=ScaleSpaceConfig)
@@ -41,6 +42,7 @@ class DemDetectorConfig:
     nms_iou: float = 0.4
     confidence_depth_ratio: float = 0.1
     rim_offset_px: float = 0.0
+    min_confidence: float = 0.0
 
 
 #: fresh simple lunar craters: depth / diameter (Pike 1980)
@@ -106,7 +108,7 @@ def detect_dem_craters(height_px: np.ndarray, config: DemDetectorConfig = DemDet
         "image_col_px": fit.col, "image_row_px": fit.row, "image_diameter_px": fit.diameter_px - 2 * config.rim_offset_px,
         "depth_px": fit.depth, "sigma_xy_px": fit.sigma_centre_px, "sigma_diameter_px": fit.sigma_diameter_px,
         "sigma_depth_px": fit.sigma_depth, "confidence": confidence,
-    })[good].reset_index(drop=True)
+    })[good & (confidence >= config.min_confidence)].reset_index(drop=True)
     groups = nms_groups(out[["image_col_px", "image_row_px", "image_diameter_px"]].to_numpy(),
                         out["confidence"].to_numpy(), config.nms_iou)
     out = out.iloc[[g[0] for g in groups]].reset_index(drop=True)

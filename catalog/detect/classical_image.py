@@ -32,7 +32,8 @@ class ImageDetectorConfig:
     """Image detector parameters.
 
     shading / arcs: shape-from-shading and shadow-arc settings.
-    relief: DEM detector run on the pseudo-height (its depth threshold is in pseudo-height units).
+    relief: DEM detector run on the pseudo-height; its depth threshold is in pseudo-height units, which
+        underestimate shadowed bowls: 0.03 (tuned on sim seeds 1-3).
     sfs_max_incidence_deg: shape-from-shading is used up to this incidence (80).
     arcs_min_incidence_deg: shadow arcs are used from this incidence (55).
     nms_iou: circle IoU merging the two views (0.4).
@@ -40,7 +41,7 @@ class ImageDetectorConfig:
 
     shading: ShadingConfig = field(default_factory=ShadingConfig)
     arcs: ShadowArcConfig = field(default_factory=ShadowArcConfig)
-    relief: DemDetectorConfig = field(default_factory=DemDetectorConfig)
+    relief: DemDetectorConfig = field(default_factory=lambda: DemDetectorConfig(min_depth_ratio=0.03))
     sfs_max_incidence_deg: float = 80.0
     arcs_min_incidence_deg: float = 55.0
     nms_iou: float = 0.4

@@ -104,8 +104,10 @@ def nac_scenes(nac_dir: Path, tiles: list[str]) -> Iterator[Scene]:
                     image=image)
 
 
-def lola_scene(lola_dir: Path, min_px: float = 8.0, max_abs_lat: float = 60.0) -> Scene:
-    """LOLA LDEM_4 vs Head et al. 2010 (0-180 E, |lat| <= 60, D >= 8 px); matching on ground pixels."""
+def lola_scene(lola_dir: Path, lon_range: tuple[float, float] = (0.0, 180.0), min_px: float = 8.0,
+               max_abs_lat: float = 60.0) -> Scene:
+    """LOLA LDEM_4 vs Head et al. 2010 in ``lon_range`` (E; the catalog covers 0-180), |lat| <= 60,
+    D >= 8 px; matching on the sphere in ground pixels."""
     raster = read_raster(lola_dir / "LDEM_4.LBL")
     head = pd.read_csv(lola_dir / "head2010_craters_east.csv")
     rows, cols = raster.data.shape
@@ -118,7 +120,7 @@ def lola_scene(lola_dir: Path, min_px: float = 8.0, max_abs_lat: float = 60.0) -
     def in_region(circles: np.ndarray) -> np.ndarray:
         lon = (circles[:, 0] + 0.5) / px_per_deg
         lat = 90.0 - (circles[:, 1] + 0.5) / px_per_deg
-        return (lon >= 0.0) & (lon <= 180.0) & (np.abs(lat) <= max_abs_lat)
+        return (lon >= lon_range[0]) & (lon < lon_range[1]) & (np.abs(lat) <= max_abs_lat)
 
     def metric(circles: np.ndarray) -> np.ndarray:
         """3-D centres on the sphere in ground pixels (chord ~ arc at matching distances), diameter."""
@@ -129,7 +131,7 @@ def lola_scene(lola_dir: Path, min_px: float = 8.0, max_abs_lat: float = 60.0) -
                                 radius_px * np.sin(lat), circles[:, 2]])
 
     keep = in_region(truth) & (truth[:, 2] >= min_px)
-    return Scene(name="lola-ldem4-head2010", resolution_m=pixel_m, truth=truth, truth_keep=keep, min_det_px=min_px,
+    return Scene(name=f"lola-ldem4-head2010-{lon_range[0]:.0f}-{lon_range[1]:.0f}E", resolution_m=pixel_m, truth=truth, truth_keep=keep, min_det_px=min_px,
                  dem=raster.data, transform=raster.transform, crs=raster.crs, det_region=in_region, metric=metric)
 
 

@@ -160,7 +160,9 @@ def main(argv: list[str] | None = None) -> int:
             report["nac_classical"] = evaluate_section(nac_scenes(nac_dir, tiles), "classical", "nac")
     lola_dir = SHARED_DATA / "lola"
     if "lola" in wanted and lola_dir.is_dir():
-        report["lola_dem"] = evaluate_section([lola_scene(lola_dir)], "classical", "lola")
+        # the global-DEM settings were tuned on 0-90 E; 90-180 E is held out (per-scene scores)
+        report["lola_dem"] = evaluate_section([lola_scene(lola_dir, (0.0, 90.0)), lola_scene(lola_dir, (90.0, 180.0))],
+                                              "classical", "lola")
     if "eval_terrain" in wanted:
         report["eval_terrain_dem"] = evaluate_section(eval_terrain_scenes(n_terrain), "classical", "eval-terrain")
     if "speed" in wanted:

@@ -37,16 +37,20 @@ class DetectConfig:
     """Configuration of the whole detection.
 
     dem / image / fusion / measure: the stages' settings.
+    global_dem: DEM detector settings for global (360-degree) bin-averaged grids such as LOLA LDEM:
+        rim offset 0.6 px and confidence >= 0.1, tuned on LDEM_4 0-90 E vs Head 2010 (90-180 E held out).
     cnn_weights: CNN weights file; None = ``catalog.detect.cnn.DEFAULT_WEIGHTS``.
     min_confidence: detections below this fused confidence are dropped (0.0: keep all).
     default_sigma_xy / default_sigma_diameter: sigmas, as fractions of the diameter, for detectors
-        that give none (the CNN): 0.05 and 0.08 (its typical errors on NAC validation tiles).
+        that give none (the CNN): 0.05 and 0.08 (assumed, of the order of the matching tolerance / 3).
     min_sigma_px: floor of the position and diameter sigmas, pixels (0.3).
     wrap_pad_fraction: global (360-degree) grids are padded by this fraction of their width on
         each side, so craters crossing the date line are whole (0.125).
     """
 
     dem: DemDetectorConfig = field(default_factory=DemDetectorConfig)
+    global_dem: DemDetectorConfig = field(default_factory=lambda: DemDetectorConfig(rim_offset_px=0.6,
+                                                                                    min_confidence=0.1))
     image: ImageDetectorConfig = field(default_factory=ImageDetectorConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
     measure: MeasureConfig = field(default_factory=MeasureConfig)
@@ -95,7 +99,8 @@ def _detect_dem(dem: np.ndarray, grid: PixelGrid, config: DetectConfig) -> pd.Da
     pad = int(round(config.wrap_pad_fraction * height.shape[1])) if grid.wraps else 0
     if pad:
         height = np.pad(height, ((0, 0), (pad, pad)), mode="wrap")
-    found = detect_dem_craters(height, config.dem, x_scale=x_scale, source="dem", resolution_m=grid.resolution_m)
+    settings = config.global_dem if grid.wraps else config.dem
+    found = detect_dem_craters(height, settings, x_scale=x_scale, source="dem", resolution_m=grid.resolution_m)
     if pad:
         found["image_col_px"] -= pad
         inside = (found["image_col_px"] >= -0.5) & (found["image_col_px"] < grid.shape[1] - 0.5)

@@ -1,8 +1,8 @@
 """Image shading to relative topography: sun azimuth estimation and a linear shape-from-shading.
 
 For a Lambert-like surface lit at incidence ``i`` from the unit direction ``s`` (towards the
-sun), relative radiance is ``I / I0 - 1 ~ -tan(i) * dz/ds``: each crater shows a dark
-(shadowed) sun-facing... wall on the sun side and a bright wall opposite, the shadow/highlight
+sun), relative radiance is ``I / I0 - 1 ~ -tan(i) * dz/ds``: each crater shows a dark inner wall
+on the sun side (it faces away from the sun) and a bright wall opposite, the shadow/highlight
 pair. Integrating along ``s`` (a regularised inverse in the Fourier domain) turns that pair
 back into a bowl, a pseudo-height in pixel units on which the DEM detector runs unchanged.
 
@@ -66,9 +66,17 @@ def relative_radiance(image: np.ndarray, source: str = "image", background_px: f
     filled = np.where(finite, image, level).astype(np.float32)
     background = np.float32(level)
     if background_px is not None:
-        background = np.maximum(cv2.GaussianBlur(filled, (0, 0), background_px, borderType=cv2.BORDER_REFLECT),
-                                np.float32(0.05 * level))
+        background = np.maximum(_smooth_background(filled, background_px), np.float32(0.05 * level))
     return np.where(finite, filled / background - 1.0, 0.0).astype(np.float32)
+
+
+def _smooth_background(image: np.ndarray, sigma_px: float) -> np.ndarray:
+    """Gaussian smoothing at a large ``sigma_px``, done on an image shrunk so that sigma is 4 pixels."""
+    factor = max(1, int(sigma_px // 4))
+    small = cv2.resize(image, (max(1, image.shape[1] // factor), max(1, image.shape[0] // factor)),
+                       interpolation=cv2.INTER_AREA)
+    small = cv2.GaussianBlur(small, (0, 0), sigma_px / factor, borderType=cv2.BORDER_REFLECT)
+    return cv2.resize(small, image.shape[::-1], interpolation=cv2.INTER_LINEAR)
 
 
 def _frequencies(shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:

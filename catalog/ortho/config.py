@@ -44,6 +44,8 @@ class GeoregisterConfig:
     """Ground control from the orbital ortho-image and the bundle adjustment that uses it.
 
     orbital_max_features: SIFT keypoints extracted on the orbital image.
+    pass1_stride: pass 1 (whole-map matching + PnP, the expensive search) tries every this-many-th frame;
+        the rest get control from footprint-windowed matching (all frames are tried if none succeeds).
     match_ratio: Lowe ratio for frame-to-orbital descriptor matching.
     min_control_inliers: PnP inliers needed for a frame to count as matched to the orbital map.
     pnp_reprojection_px: RANSAC threshold of the per-frame absolute pose (px).
@@ -55,6 +57,7 @@ class GeoregisterConfig:
     """
 
     orbital_max_features: int = 30000
+    pass1_stride: int = 4
     match_ratio: float = 0.8
     min_control_inliers: int = 25
     pnp_reprojection_px: float = 4.0

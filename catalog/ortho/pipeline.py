@@ -21,10 +21,10 @@ from catalog.atomic import atomic_path, write_text_atomic
 from catalog.ortho.cameras import list_frames, read_intrinsics, write_cameras_json
 from catalog.ortho.config import OrthoConfig
 from catalog.ortho.features import extract_and_match, read_features
-from catalog.ortho.georegister import OrbitalFeatures, orbital_features
+from catalog.ortho.control import OrbitalFeatures, orbital_features
 from catalog.ortho.orthorectify import ground_footprint, orthorectify
 from catalog.ortho.rasters import GeoRaster, read_site_rasters, write_cog
-from catalog.ortho.register import georegister
+from catalog.ortho.georegister import georegister
 from catalog.ortho.report import trajectory_png, write_report
 from catalog.ortho.sfm import load_model, reconstruct
 from catalog.ortho.surface import Grid, refine_dem

@@ -1,7 +1,8 @@
 """Geometric crater detection in a rover-frame point cloud (shared by the lidar and stereo front ends).
 
-Stages: local ground model (``ground``) -> below-ground segmentation (``depression``) -> crater model fit
-around every candidate from two starting points (``rim_fit``) -> plausibility tests -> non-maximum suppression.
+Stages: thinning -> local ground model (``ground``) -> free-space samples of the sensor rays (``freespace``) ->
+multi-scale depression blobs (``depression``) -> crater model fit around every candidate (``rim_fit``; a far-wall
+start as fallback) -> plausibility tests -> non-maximum suppression.
 """
 from __future__ import annotations
 

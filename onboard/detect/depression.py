@@ -49,7 +49,8 @@ class Candidate:
 def find_depressions(x: np.ndarray, y: np.ndarray, dz: np.ndarray,
                      config: DepressionConfig = DepressionConfig(),
                      sensor_xy: tuple[float, float] = (0.0, 0.0)) -> list[Candidate]:
-    """Crater candidates from ground-relative heights ``dz`` (m) at rover-frame ``x, y`` (m).
+    """Crater candidates from ground-relative heights ``dz`` (m) at rover-frame ``x, y`` (m) (points and
+    free-space samples alike: both say the terrain is at most that high).
 
     ``sensor_xy`` is the sensor position in the rover frame (m); candidates are strongest first.
     """

@@ -39,7 +39,7 @@ class RimFitConfig:
     tol: float = 1e-5
     irls_iterations: int = 2
     max_points: int = 300
-    sigma_floor_m: float = 0.15
+    sigma_floor_m: float = 0.3
     sigma_floor_frac: float = 0.05
 
 
@@ -139,10 +139,10 @@ def fit_crater(x: np.ndarray, y: np.ndarray, dz: np.ndarray, sigma: np.ndarray, 
                config: RimFitConfig = RimFitConfig(), tree: cKDTree | None = None) -> RimFit | None:
     """Fit the crater model to ground-relative heights ``dz`` (m) at rover-frame ``x, y`` (m).
 
-    ``sigma`` is each point's height noise (m), ``bound`` marks free-space samples (upper bounds on the terrain), ``init`` = (cx, cy, R) the starting centre and radius (m),
-    ``radius_bounds`` the allowed rim radius range (m): a fit ending outside it is flagged ``at_bound``; ``tree``
-    an optional KD-tree over (x, y) reused across fits. The
-    support is re-selected around the first solution and the fit repeated once. Returns None when too few
+    ``sigma`` is each point's height noise (m), ``bound`` marks free-space samples (upper bounds on the terrain),
+    ``init`` = (cx, cy, R) the starting centre and radius (m), ``radius_bounds`` the allowed rim radius range (m):
+    a fit ending outside it is flagged ``at_bound``; ``tree`` an optional KD-tree over (x, y) reused across fits.
+    The support is re-selected around the first solution and the fit repeated once. Returns None when too few
     points support the fit or the centre runs away from the start.
     """
     lo_r, hi_r = radius_bounds

@@ -5,7 +5,8 @@ size is stamped at the centre of a freshly generated synthetic patch (natural cr
 boulders around it) and the rover is placed facing it from several approach azimuths. The blind detector runs on
 the simulated scan or stereo pair; the table gives the detection probability Pd, the 3-sigma (99.7th percentile)
 centre and diameter errors of the detections, and the false alarms per scan (detections matching no crater of the
-truth table). The paper's three stereo failure cases are measured separately. Seeds 1000+ were never used for
+truth table). Each view is also run in prior-guided mode (truth catalog, pose belief ~1 m / 1 deg off), the paper's key
+finding. The paper's three stereo failure cases are measured separately. Seeds 1000+ were never used for
 tuning. Writes ``build/bench/onboard_kpp.json``.
 """
 from __future__ import annotations
@@ -25,7 +26,8 @@ import pandas as pd
 from tqdm import tqdm
 
 from catalog.atomic import write_text_atomic
-from onboard.detect import CraterDetections, detect_lidar, detect_stereo
+from onboard import CraterMap
+from onboard.detect import CatalogPrior, CraterDetections, detect_lidar, detect_stereo
 from onboard.geometry import Pose, map_to_rover
 from sim.craters import Morphology, ProfileBank, stamp_crater
 from sim.rover import LidarConfig, StereoConfig, lidar_scan, stereo_pair
@@ -34,6 +36,7 @@ from sim.terrain import Terrain, TerrainConfig, make_terrain
 log = logging.getLogger("pipelines.bench.onboard")
 
 OUT_JSON = Path("build/bench/onboard_kpp.json")
+TARGET_ID = 999_999     # crater_id of the stamped target crater in the truth table
 
 
 @dataclass(frozen=True)
@@ -48,6 +51,8 @@ class KppConfig:
         match_frac * D) and its diameter within 50 %.
     fa_min_diameter_m: detections explained by truth craters down to this size are not false alarms.
     sun_azimuth_deg / sun_incidence_deg: illumination of the stereo images.
+    belief_error: (dx m, dy m, dheading deg) error of the pose belief given to the prior-guided runs, whose
+        catalog is the truth table (D >= 3 m).
     """
 
     diameters_m: tuple[float, ...] = (5.0, 10.0, 15.0, 20.0)
@@ -62,6 +67,7 @@ class KppConfig:
     fa_min_diameter_m: float = 2.0
     sun_azimuth_deg: float = 135.0
     sun_incidence_deg: float = 60.0
+    belief_error: tuple[float, float, float] = (0.7, -0.7, 1.0)
 
 
 def patch_with_crater(seed: int, diameter_m: float, config: KppConfig) -> Terrain:
@@ -78,7 +84,7 @@ def patch_with_crater(seed: int, diameter_m: float, config: KppConfig) -> Terrai
                  morph.albedo_boost * (1.0 - deg) ** 2)
     old = terrain.craters
     erased = np.hypot(old.x_m, old.y_m) < 0.5 * diameter_m          # older craters inside the new cavity
-    target = pd.DataFrame([{"crater_id": -1, "x_m": 0.0, "y_m": 0.0, "diameter_m": diameter_m, "depth_m": depth,
+    target = pd.DataFrame([{"crater_id": TARGET_ID, "x_m": 0.0, "y_m": 0.0, "diameter_m": diameter_m, "depth_m": depth,
                             "rim_height_m": rim, "degradation": deg, "age": 0.0}])
     return dataclasses.replace(terrain, craters=pd.concat([old[~erased], target], ignore_index=True))
 
@@ -95,34 +101,55 @@ def match(dets: CraterDetections, xy: np.ndarray, diameter: np.ndarray, config: 
     return out
 
 
-def _detect(sensor: str, terrain: Terrain, pose: Pose, seed: int, config: KppConfig) -> tuple[CraterDetections, float]:
-    """Simulate the sensor at ``pose`` and run the blind detector; returns detections and the detection's CPU time
-    (s, this process: the cost on one core whatever the load of the shared machine)."""
+def _truth_prior(terrain: Terrain, pose: Pose, config: KppConfig) -> CatalogPrior:
+    """A catalog prior from the truth table (D >= 3 m) and a belief offset from ``pose`` by ``config.belief_error``."""
+    cr = terrain.craters[terrain.craters.diameter_m >= 3.0]
+    dx, dy, dh = config.belief_error
+    belief = Pose(pose.x + dx, pose.y + dy, pose.heading + np.radians(dh))
+    return CatalogPrior(CraterMap(cr.x_m, cr.y_m, cr.diameter_m, ids=cr.crater_id), belief, float(np.hypot(dx, dy)))
+
+
+def _detect(sensor: str, terrain: Terrain, pose: Pose, seed: int, config: KppConfig
+            ) -> dict[str, tuple[CraterDetections, float]]:
+    """Simulate the sensor at ``pose``; run the blind and the prior-guided detector on the same data.
+
+    Returns {mode: (detections, CPU seconds of the detection in this process, i.e. the cost on one core)}.
+    """
     if sensor == "lidar":
         pts = lidar_scan(terrain, pose, LidarConfig(), seed=seed)
+        run = lambda prior: detect_lidar(pts, prior=prior)  # noqa: E731
+    else:
+        left, right, calib = stereo_pair(terrain, pose, StereoConfig(), config.sun_azimuth_deg,
+                                         config.sun_incidence_deg, seed=seed)
+        run = lambda prior: detect_stereo(left, right, calib, prior=prior)  # noqa: E731
+    out = {}
+    for mode, prior in (("blind", None), ("guided", _truth_prior(terrain, pose, config))):
         t0 = time.process_time()
-        return detect_lidar(pts), time.process_time() - t0
-    left, right, calib = stereo_pair(terrain, pose, StereoConfig(), config.sun_azimuth_deg, config.sun_incidence_deg,
-                                     seed=seed)
-    t0 = time.process_time()
-    return detect_stereo(left, right, calib), time.process_time() - t0
+        dets = run(prior)
+        out[mode] = (dets, time.process_time() - t0)
+    return out
 
 
 def evaluate_view(sensor: str, terrain: Terrain, pose: Pose, seed: int, config: KppConfig) -> dict[str, Any]:
-    """Detect from ``pose`` and score against the truth: target found, its errors, false alarms, time."""
-    dets, dt = _detect(sensor, terrain, pose, seed, config)
+    """Detect from ``pose`` (blind and prior-guided) and score against the truth: target found, its errors,
+    false alarms, time. Keys of the guided run carry a ``guided_`` prefix."""
     cr = terrain.craters
     xy = map_to_rover(pose, cr[["x_m", "y_m"]].to_numpy())
     diam = cr["diameter_m"].to_numpy()
-    m = match(dets, xy, diam, config)
-    target = int(np.flatnonzero(cr["crater_id"].to_numpy() == -1)[0])
-    hit = np.flatnonzero(m == target)
-    row: dict[str, Any] = {"detected": bool(len(hit)), "n_dets": len(dets), "detect_s": dt,
-                           "false_alarms": int(np.sum((m < 0) | (diam[np.maximum(m, 0)] < config.fa_min_diameter_m)))}
-    if len(hit):
-        k = int(hit[0])
-        row["pos_err_m"] = float(np.hypot(dets.x_forward_m[k] - xy[target, 0], dets.y_left_m[k] - xy[target, 1]))
-        row["diam_err_m"] = float(abs(dets.diameter_m[k] - diam[target]))
+    target = int(np.flatnonzero(cr["crater_id"].to_numpy() == TARGET_ID)[0])
+    row: dict[str, Any] = {}
+    for mode, (dets, dt) in _detect(sensor, terrain, pose, seed, config).items():
+        pre = "" if mode == "blind" else "guided_"
+        m = match(dets, xy, diam, config)
+        hit = np.flatnonzero(m == target)
+        row[pre + "detected"] = bool(len(hit))
+        row[pre + "detect_s"] = dt
+        row[pre + "false_alarms"] = int(np.sum((m < 0) | (diam[np.maximum(m, 0)] < config.fa_min_diameter_m)))
+        if len(hit):
+            k = int(hit[0])
+            row[pre + "pos_err_m"] = float(np.hypot(dets.x_forward_m[k] - xy[target, 0],
+                                                    dets.y_left_m[k] - xy[target, 1]))
+            row[pre + "diam_err_m"] = float(abs(dets.diameter_m[k] - diam[target]))
     return row
 
 
@@ -137,15 +164,23 @@ def _p997(values: list[float]) -> float | None:
     return float(np.percentile(values, 99.7)) if values else None
 
 
-def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Pd, 3-sigma errors, false alarms per scan and median detection time over a list of views."""
-    pos = [r["pos_err_m"] for r in rows if r["detected"]]
-    dia = [r["diam_err_m"] for r in rows if r["detected"]]
-    return {"n": len(rows), "pd": float(np.mean([r["detected"] for r in rows])) if rows else None,
+def summarise(rows: list[dict[str, Any]], pre: str = "") -> dict[str, Any]:
+    """Pd, 3-sigma errors, false alarms per scan and median detection time over a list of views (``pre`` =
+    "guided_" for the prior-guided runs)."""
+    if not rows:
+        return {"n": 0}
+    det = [r for r in rows if r[pre + "detected"]]
+    pos, dia = [r[pre + "pos_err_m"] for r in det], [r[pre + "diam_err_m"] for r in det]
+    return {"n": len(rows), "pd": float(np.mean([r[pre + "detected"] for r in rows])),
             "pos_err_p997_m": _p997(pos), "diam_err_p997_m": _p997(dia),
             "pos_err_median_m": float(np.median(pos)) if pos else None,
-            "fa_per_scan": float(np.mean([r["false_alarms"] for r in rows])) if rows else None,
-            "detect_ms_median": 1e3 * float(np.median([r["detect_s"] for r in rows])) if rows else None}
+            "fa_per_scan": float(np.mean([r[pre + "false_alarms"] for r in rows])),
+            "detect_ms_median": 1e3 * float(np.median([r[pre + "detect_s"] for r in rows]))}
+
+
+def summarise_modes(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """``summarise`` for the blind runs, with the prior-guided summary under ``guided``."""
+    return {**summarise(rows), "guided": summarise(rows, "guided_")}
 
 
 def run_kpp(sensors: tuple[str, ...], config: KppConfig) -> dict[str, Any]:
@@ -160,10 +195,10 @@ def run_kpp(sensors: tuple[str, ...], config: KppConfig) -> dict[str, Any]:
                 pose = view_pose(diameter, rng, approach)
                 cells.setdefault((diameter, rng), []).append(
                     evaluate_view(sensor, terrain, pose, seed * 1009 + int(rng), config))
-        out[sensor] = {"cells": {f"D={d:g},r={r:g}": summarise(v) for (d, r), v in sorted(cells.items())},
-                       "all": summarise([x for v in cells.values() for x in v]),
-                       "target_5_10m_within_15m": summarise([x for (d, r), v in cells.items()
-                                                             if d <= 10 and r <= 15 for x in v])}
+        out[sensor] = {"cells": {f"D={d:g},r={r:g}": summarise_modes(v) for (d, r), v in sorted(cells.items())},
+                       "all": summarise_modes([x for v in cells.values() for x in v]),
+                       "target_5_10m_within_15m": summarise_modes([x for (d, r), v in cells.items()
+                                                                   if d <= 10 and r <= 15 for x in v])}
     return out
 
 
@@ -184,7 +219,7 @@ def run_stereo_failure_cases(config: KppConfig) -> dict[str, Any]:
         for approach in config.approach_deg:
             terrain = patch_with_crater(seed + 500 + int(approach), diameter, config)
             rows.append(evaluate_view("stereo", terrain, view_pose(diameter, rng, approach, yaw), seed, config))
-        out[name] = {"diameter_m": diameter, "near_rim_m": rng, "yaw_offset_deg": yaw, **summarise(rows)}
+        out[name] = {"diameter_m": diameter, "near_rim_m": rng, "yaw_offset_deg": yaw, **summarise_modes(rows)}
     return out
 
 
@@ -202,19 +237,24 @@ def format_tables(result: dict[str, Any], config: KppConfig) -> str:
         for d in config.diameters_m:
             cells = [res["cells"][f"D={d:g},r={r:g}"] for r in config.near_rim_ranges_m]
             lines.append(f"{d:<5g}" + "".join(
-                f"{_fmt(c['pd'], '.2f'):>8} {_fmt(c['pos_err_p997_m'], '.2f'):>5} {_fmt(c['diam_err_p997_m'], '.2f'):>5}"
+                f"{_fmt(c['pd'], '.2f'):>8} {_fmt(c['pos_err_p997_m'], '.2f'):>5} "
+                f"{_fmt(c['diam_err_p997_m'], '.2f'):>5}"
                 for c in cells))
-        t, a = res["target_5_10m_within_15m"], res["all"]
-        lines.append(f"5-10 m craters within 15 m: Pd {_fmt(t['pd'], '.2f')}, 3-sigma centre "
-                     f"{_fmt(t['pos_err_p997_m'], '.2f')} m, diameter {_fmt(t['diam_err_p997_m'], '.2f')} m; "
-                     f"false alarms per scan {_fmt(a['fa_per_scan'], '.2f')}; detection "
-                     f"{_fmt(a['detect_ms_median'], '.0f')} ms median")
+        for label, key in (("blind", None), ("prior-guided", "guided")):
+            t, a = res["target_5_10m_within_15m"], res["all"]
+            t, a = (t, a) if key is None else (t[key], a[key])
+            lines.append(f"{label:>12}: 5-10 m craters within 15 m: Pd {_fmt(t['pd'], '.2f')}, 3-sigma centre "
+                         f"{_fmt(t['pos_err_p997_m'], '.2f')} m, diameter {_fmt(t['diam_err_p997_m'], '.2f')} m; "
+                         f"all cells: Pd {_fmt(a['pd'], '.2f')}, false alarms per scan {_fmt(a['fa_per_scan'], '.2f')}"
+                         f"; detection {_fmt(a['detect_ms_median'], '.0f')} ms CPU median")
     if "stereo_failure_cases" in result:
-        lines.append("\nstereo failure cases: Pd / 3-sigma centre error m / false alarms per scan")
+        lines.append("\nstereo failure cases: Pd / 3-sigma centre error m / false alarms per scan (blind | guided)")
         for name, c in result["stereo_failure_cases"].items():
+            g = c["guided"]
             lines.append(f"  {name:<22} D={c['diameter_m']:g} m near rim {c['near_rim_m']:g} m: Pd "
                          f"{_fmt(c['pd'], '.2f')}, centre {_fmt(c['pos_err_p997_m'], '.2f')} m, "
-                         f"FA {_fmt(c['fa_per_scan'], '.2f')}")
+                         f"FA {_fmt(c['fa_per_scan'], '.2f')} | Pd {_fmt(g['pd'], '.2f')}, centre "
+                         f"{_fmt(g['pos_err_p997_m'], '.2f')} m, FA {_fmt(g['fa_per_scan'], '.2f')}")
     return "\n".join(lines)
 
 

@@ -10,7 +10,7 @@ from onboard.parametric import _MixtureCost
 def test_gradient_and_hessian_match_finite_differences():
     rng = np.random.default_rng(0)
     cost = _MixtureCost(rng.normal(0, 20, (6, 2)), rng.normal(0, 20, (9, 2)), rng.normal(0, 1, (6, 9)),
-                        rng.uniform(5, 20, (6, 9)), 1e-5, np.array([0.5, 0.2, 0.1]), np.diag([1.0, 2.0, 3.0]))
+                        rng.uniform(5, 20, (6, 9)), 1e-5, np.array([0.5, 0.2, 0.1]), np.diag([1.0, 2.0, 3.0]), 0.7)
     th = np.array([1.0, -0.5, 0.3])
     assert check_grad(lambda t: cost.fun(t)[0], lambda t: cost.fun(t)[1], th) < 1e-4
     num = np.array([approx_fprime(th, lambda t: cost.fun(t)[1][i], 1e-6) for i in range(3)])

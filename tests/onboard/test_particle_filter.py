@@ -76,3 +76,10 @@ def test_cloud_grown_too_wide_returns_to_global_search(cmap):
     pf.update(np.array([[5.0, 0.0, 5.0]]))
     e = pf.estimate()
     assert pf.searching and e.status == "lost" and e.pose.x == pytest.approx(600.0, abs=30.0)
+
+
+def test_tempering_discounts_repeated_catalog_errors():
+    cfg = MeasurementConfig(catalog_error_sightings=10.0)
+    assert cfg.tempering(9.0, 0.0) == 1.0  # exact catalog: sightings are independent
+    assert cfg.tempering(9.0, 1.0) == pytest.approx(10.0 / 19.0)
+    assert cfg.tempering(9.0, 4.0) < cfg.tempering(9.0, 1.0)

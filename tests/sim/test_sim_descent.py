@@ -36,3 +36,13 @@ def test_descent_start_altitude_fits_the_site():
     assert 2 * fit * np.tan(np.radians(22.5)) == pytest.approx(0.85 * 600.0)
     with pytest.raises(ValueError, match="too small"):
         config.start_altitude(50.0)
+
+
+def test_descent_is_deterministic(small_terrain):
+    config = DescentConfig(n_frames=2, altitude_start_m=150.0, width_px=128, height_px=128)
+    a = descent_trajectory(small_terrain, config, seed=5)
+    b = descent_trajectory(small_terrain, config, seed=5)
+    assert [f.to_json() for f in a] == [f.to_json() for f in b]
+    renderer = DescentRenderer(small_terrain, 200.0, 50.0, config)
+    np.testing.assert_array_equal(renderer.render(a[1], seed=9), renderer.render(b[1], seed=9))
+    assert not np.array_equal(renderer.render(a[1], seed=9), renderer.render(a[1], seed=10))

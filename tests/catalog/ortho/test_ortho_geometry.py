@@ -7,7 +7,7 @@ from ortho_scene import nadir_rotation
 from catalog.ortho.adjust import Observations
 from catalog.ortho.cameras import FramePose, Intrinsics, matrix_from_quat_wxyz, quat_wxyz_from_matrix
 from catalog.ortho.orthorectify import ground_footprint
-from catalog.ortho.register import anchor_to_pnp, triangulate_midpoint
+from catalog.ortho.georegister import anchor_to_pnp, triangulate_midpoint
 from catalog.ortho.surface import Grid
 
 INTR = Intrinsics(500.0, 500.0, 255.5, 255.5, 512, 512)

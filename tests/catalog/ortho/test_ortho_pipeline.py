@@ -3,8 +3,10 @@ from __future__ import annotations
 
 import json
 import logging
+from dataclasses import replace
 
 import numpy as np
+import pytest
 import rasterio
 from rio_cogeo.cogeo import cog_validate
 from scipy.ndimage import gaussian_filter, map_coordinates
@@ -37,6 +39,9 @@ def test_all_frames_registered_with_accurate_poses(built, scene):
     assert np.mean(errs["center_m"]) < 0.15
     assert np.mean(errs["attitude_deg"]) < 0.05
     assert report["control_rms_m"] < 0.5 and report["reprojection_rms_px"] < 0.5
+    # frames 0 and 4 are posed on the orbital map (stride 4); the others get footprint-windowed control
+    assert [f["posed_on_orbital_map"] for f in report["frames"]] == [True, False, False, False, True, False]
+    assert all(f["n_control"] >= FAST.georegister.min_control_inliers for f in report["frames"])
     doc = json.loads((out / "cameras.json").read_text())
     assert {"name", "registered", "center_m", "q_world_to_cam", "intrinsics"} <= set(doc["frames"][0])
 
@@ -67,6 +72,15 @@ def test_ortho_aligns_with_the_true_texture_and_dem_matches_truth(built, scene):
     dem, href = _truth_on(out / "dem.tif", "height", truth)
     ok = np.isfinite(dem) & np.isfinite(href)
     assert np.sqrt(np.mean((dem[ok] - href[ok]) ** 2)) < 0.5
+
+
+def test_registration_with_control_residuals_above_threshold_is_rejected(built, scene):
+    out, _ = built
+    root, _ = scene
+    strict = replace(FAST, georegister=replace(FAST.georegister, max_control_rms_m=0.01))
+    with pytest.raises(ValueError, match=r"georegistration rejected: control residual RMS above 0.01 m in frames "
+                                         r"frame_0000\.png"):
+        build_ortho(root / "descent", root / "orbital" / "nac.tif", root / "orbital" / "dtm.tif", out, strict)
 
 
 def test_rerun_resumes_from_the_work_directory(built, scene, caplog):
