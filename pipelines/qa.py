@@ -26,6 +26,7 @@ from matplotlib.collections import EllipseCollection
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
+from matplotlib.ticker import NullFormatter
 from rasterio.windows import bounds as window_bounds
 from rasterio.windows import from_bounds
 
@@ -156,6 +157,7 @@ def plot_truth(comparison, path_scores: Path, path_errors: Path, config: QAConfi
     for key, style in (("precision", "o-"), ("recall", "s-"), ("f1", "^-")):
         ax.plot(centre, table[key], style, label=key)
     ax.set(xscale="log", ylim=(0, 1.05), xlabel="diameter (m)", title="scores against truth by diameter")
+    ax.xaxis.set_minor_formatter(NullFormatter())
     ax.legend()
     _save(fig, path_scores, config.dpi)
     errors = comparison.errors
@@ -215,6 +217,8 @@ def plot_agreement(table: pd.DataFrame, path: Path, config: QAConfig) -> str:
     b.plot(centre, table.classical_found_by_cnn, "s-", label="classical craters found by CNN")
     b.set(xscale="log", ylim=(0, 1.05), xlabel="diameter (m)", title="detector agreement")
     a.legend(), b.legend(fontsize=8)
+    for ax in (a, b):
+        ax.xaxis.set_minor_formatter(NullFormatter())
     return _save(fig, path, config.dpi)
 
 

@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from sim.detail import SurfaceDetail
+from sim.detail import terrain_detail
 from sim.orbital import SensorNoise, nac_image
 from sim.raycast import sample_heights
 from sim.reflectance import HapkeParams
@@ -123,7 +123,7 @@ class DescentRenderer:
         self.terrain, self.config, self.params = terrain, config, params
         self.sun = (sun_azimuth_deg, sun_incidence_deg)
         self.exposure = flat_exposure(sun_incidence_deg, config.exposure_gain, params)
-        self.detail = SurfaceDetail(terrain.res_m, seed=terrain.seed + 7919)
+        self.detail = terrain_detail(terrain)
         self._lit0 = cast_shadows(terrain.height, terrain.res_m, sun_azimuth_deg, sun_incidence_deg)
         self._levels: dict[int, tuple[Terrain, ShadingField]] = {}
 

@@ -7,6 +7,7 @@ detail is identical in every view (stereo and multi-view matching stay valid).
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -14,6 +15,7 @@ import numpy as np
 import scipy.fft
 
 from sim.fractal import fbm_field
+from sim.terrain import Terrain
 
 
 @dataclass(frozen=True)
@@ -22,22 +24,25 @@ class DetailConfig:
 
     patch_px: int = 1024                 # side of each periodic patch
     patch_res_m: tuple[float, ...] = (0.04, 0.005)   # one patch per resolution, coarse to fine
-    hurst: float = 0.9                   # regolith is smoother at cm scales than the DEM-scale relief
-    roughness_m: float = 0.035           # Allan deviation at a 1 m lag of the fBm the patches are cut from
 
 
 class SurfaceDetail:
-    """Slope perturbations (d z / d x_east, d z / d y_north) for any map point, below a DEM resolution."""
+    """Slope perturbations (d z / d x_east, d z / d y_north) for any map point, below a DEM resolution.
 
-    def __init__(self, dem_res_m: float, seed: int, config: DetailConfig = DetailConfig()):
+    ``hurst`` and ``roughness_m`` (Allan deviation at a 1 m lag) are those of the terrain's fractal background,
+    so the detail continues its spectrum below the DEM pixel ``dem_res_m``.
+    """
+
+    def __init__(self, dem_res_m: float, hurst: float, roughness_m: float, seed: int,
+                 config: DetailConfig = DetailConfig()):
         rng = np.random.default_rng(seed)
         self.patches: list[tuple[float, np.ndarray]] = []   # (resolution, 2-channel slopes east / north)
         upper = 2.0 * dem_res_m
         for res in sorted(config.patch_res_m, reverse=True):
             if res >= dem_res_m:
                 continue
-            height = fbm_field((config.patch_px, config.patch_px), res, config.hurst,
-                               config.patch_px * res, rng) * np.float32(config.roughness_m)
+            height = fbm_field((config.patch_px, config.patch_px), res, hurst,
+                               config.patch_px * res, rng) * np.float32(roughness_m)
             sx, sy = _band_slopes(height, res, upper)
             self.patches.append((res, cv2.merge([sx, sy])))
             upper = 2.0 * res          # the next, finer patch starts at this one's Nyquist wavelength
@@ -69,3 +74,14 @@ def _band_slopes(height: np.ndarray, res_m: float, max_wavelength_m: float) -> t
     sx = scipy.fft.irfft2(spectrum * (2j * np.pi * kx), s=height.shape)
     sy = -scipy.fft.irfft2(spectrum * (2j * np.pi * ky), s=height.shape)   # rows run south
     return sx.astype(np.float32), sy.astype(np.float32)
+
+
+@functools.lru_cache(maxsize=4)
+def _cached(dem_res_m: float, hurst: float, roughness_m: float, seed: int) -> SurfaceDetail:
+    return SurfaceDetail(dem_res_m, hurst, roughness_m, seed)
+
+
+def terrain_detail(terrain: Terrain) -> SurfaceDetail:
+    """The (cached) sub-DEM detail of a terrain: the same surface for every view of one site."""
+    c = terrain.config
+    return _cached(terrain.res_m, c.hurst, c.roughness_m, terrain.seed + 7919)

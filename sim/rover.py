@@ -6,14 +6,13 @@ Camera frames follow OpenCV (x right, y down, z forward).
 """
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import Protocol
 
 import cv2
 import numpy as np
 
-from sim.detail import SurfaceDetail
+from sim.detail import terrain_detail
 from sim.orbital import SensorNoise, exposure_for, nac_image
 from sim.raycast import column_hits, march_distances
 from sim.reflectance import HapkeParams
@@ -124,12 +123,6 @@ def lidar_scan(terrain: Terrain, pose: PoseLike, config: LidarConfig = LidarConf
                      config.mount_height_m + r * np.sin(e)], axis=1).astype(np.float32)
 
 
-@functools.lru_cache(maxsize=4)
-def _surface_detail(dem_res_m: float, terrain_seed: int) -> SurfaceDetail:
-    """Sub-DEM detail tied to the terrain (same surface for every view of one site)."""
-    return SurfaceDetail(dem_res_m, seed=terrain_seed + 7919)
-
-
 def local_shading(terrain: Terrain, bbox_m: tuple[float, float, float, float], sun_azimuth_deg: float,
                   sun_incidence_deg: float, params: HapkeParams | None = None) -> ShadingField:
     """ShadingField on the terrain window ``bbox_m`` = (xmin, ymin, xmax, ymax) in map metres, with sub-DEM detail."""
@@ -145,7 +138,7 @@ def local_shading(terrain: Terrain, bbox_m: tuple[float, float, float, float], s
     return ShadingField(terrain.height[r0:r1, c0:c1], terrain.res_m, terrain.x_west_m + c0 * terrain.res_m,
                         terrain.y_north_m - r0 * terrain.res_m, terrain.albedo[r0:r1, c0:c1],
                         sun_azimuth_deg, sun_incidence_deg, params=params,
-                        detail=_surface_detail(terrain.res_m, terrain.seed))
+                        detail=terrain_detail(terrain))
 
 
 def _view_bbox(pose: PoseLike, config: StereoConfig, margin_m: float) -> tuple[float, float, float, float]:

@@ -45,10 +45,14 @@ class SiteConfig:
     dtm_res_m: float = 2.0
     seed: int = 0
     descent: DescentConfig = field(default_factory=DescentConfig)
-    terrain: dict = field(default_factory=dict)    # extra TerrainConfig fields (size_m / res_m come from above)
+    terrain: dict = field(default_factory=dict)    # scalar TerrainConfig overrides (restored from site.json)
 
     def terrain_config(self) -> TerrainConfig:
         """The TerrainConfig of this site (validates sizes and memory)."""
+        known = {f.name for f in dataclasses.fields(TerrainConfig)} - {"size_m", "res_m"}
+        unknown = set(self.terrain) - known
+        if unknown:
+            raise ValueError(f"terrain: unknown TerrainConfig field(s) {sorted(unknown)}")
         return TerrainConfig(size_m=self.size_m, res_m=self.res_m, **self.terrain)
 
     def validate(self) -> None:
@@ -157,7 +161,8 @@ def load_terrain(site_dir: str | Path) -> Terrain:
     albedo, _, _, _ = read_geotiff(site_dir / "truth" / "albedo.tif")
     craters = pd.read_parquet(site_dir / "truth" / "craters.parquet")
     boulders = pd.read_parquet(site_dir / "truth" / "boulders.parquet")
-    terrain_cfg = TerrainConfig(size_m=meta["size_m"], res_m=meta["res_m"], **meta["config"].get("terrain", {}))
+    terrain_cfg = SiteConfig(size_m=meta["size_m"], res_m=meta["res_m"],
+                             terrain=meta["config"].get("terrain", {})).terrain_config()
     return Terrain(height=height.astype(np.float32), albedo=albedo.astype(np.float32), res_m=float(transform.a),
                    x_west_m=float(transform.c), y_north_m=float(transform.f), craters=craters, boulders=boulders,
                    config=terrain_cfg, seed=int(meta["seed"]))

@@ -39,9 +39,9 @@ class TerrainConfig:
     crater_min_px: float = 5.0          # smallest crater drawn, in pixels
     crater_max_m: float | None = None   # largest crater; default: 0.4 * size_m
     degradation_gamma: float = 0.35     # degradation = age ** gamma (age uniform in [0, 1], 1 = oldest)
-    roughness_m: float = 0.07           # Allan deviation of the background at a 1 m lag
+    roughness_m: float = 0.10           # Allan deviation of the background at a 1 m lag (real tiles: 0.05-0.12)
     roughness_post_fraction: float = 0.6  # share of the roughness laid after the craters (regolith on crater walls)
-    hurst: float = 0.8                  # Hurst exponent of the background roughness
+    hurst: float = 0.75                 # Hurst exponent of the background roughness
     roughness_corner_m: float = 300.0   # wavelength above which the roughness spectrum flattens
     albedo_variation: float = 0.10      # relative RMS of the large-scale albedo field
     boulder_density_per_km2: float = 200.0  # background boulders with D > 1 m per km^2

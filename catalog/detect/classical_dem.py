@@ -30,7 +30,8 @@ class DemDetectorConfig:
     min_depth_ratio: smallest accepted rim-to-floor depth / diameter of simple craters (0.04); with a
         known resolution, it and the scale-space threshold scale with :func:`fresh_depth_ratio`.
     nms_iou: circle IoU above which two detections are one crater (0.4).
-    confidence_depth_ratio: depth / diameter at which the depth term of the confidence saturates (0.1).
+    confidence_depth_ratio: depth / diameter at which the depth term of the confidence saturates (0.1;
+        scaled like ``min_depth_ratio`` for complex craters).
     rim_offset_px: subtracted from every fitted rim radius, pixels (0.0). Bin-averaged DEMs smooth
         the rim cusp, whose steep inner and gentle outer slopes then peak outside the true crest.
     min_confidence: detections below this confidence are dropped (0.0).
@@ -101,9 +102,12 @@ def detect_dem_craters(height_px: np.ndarray, config: DemDetectorConfig = DemDet
         depth_ratio = fit.depth / fit.diameter_px
         fit_quality = np.exp(-fit.residual_px / (0.1 * fit.diameter_px))
     inside = (fit.row >= 0) & (fit.row <= filled.shape[0] - 1) & (fit.col >= 0) & (fit.col <= filled.shape[1] - 1)
-    good = fit.ok & inside & (depth_ratio >= config.min_depth_ratio * relative_fresh_depth(fit.diameter_px))
+    good = fit.ok & inside
     good &= (fit.diameter_px >= 0.8 * config.scale_space.d_min_px) & (fit.diameter_px <= 1.2 * config.scale_space.d_max_px)
-    confidence = fit.valid_fraction * np.clip(depth_ratio / config.confidence_depth_ratio, 0.0, 1.0) * fit_quality
+    expected = relative_fresh_depth(fit.diameter_px)
+    good &= depth_ratio >= config.min_depth_ratio * expected
+    confidence = (fit.valid_fraction * fit_quality
+                  * np.clip(depth_ratio / (config.confidence_depth_ratio * expected), 0.0, 1.0))
     out = pd.DataFrame({
         "image_col_px": fit.col, "image_row_px": fit.row, "image_diameter_px": fit.diameter_px - 2 * config.rim_offset_px,
         "depth_px": fit.depth, "sigma_xy_px": fit.sigma_centre_px, "sigma_diameter_px": fit.sigma_diameter_px,

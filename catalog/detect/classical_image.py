@@ -19,12 +19,12 @@ from catalog.detect.circles import nms_groups
 from catalog.detect.classical_dem import DemDetectorConfig, detect_dem_craters
 from catalog.detect.shading import (ShadingConfig, estimate_sun_azimuth, estimate_sun_incidence, pseudo_height,
                                     relative_radiance)
-from catalog.detect.shadow_arcs import ShadowArcConfig, detect_shadow_arcs
+from catalog.detect.shadow_arcs import ARC_COLUMNS, ShadowArcConfig, detect_shadow_arcs
 
 LOG = logging.getLogger(__name__)
 
-IMAGE_COLUMNS = ["image_col_px", "image_row_px", "image_diameter_px", "shadow_length_px", "sigma_xy_px",
-                 "sigma_diameter_px", "confidence"]
+#: both views report the shadow-arc columns (shape-from-shading rows have no shadow length: NaN)
+IMAGE_COLUMNS = ARC_COLUMNS
 
 
 @dataclass(frozen=True)

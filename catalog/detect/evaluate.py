@@ -19,7 +19,7 @@ import numpy as np
 from catalog.atomic import write_text_atomic
 from catalog.detect.eval_sets import (Scene, eval_terrain_scenes, lola_scene, nac_scenes, nac_val_tiles,
                                       sim_scenes)
-from catalog.detect.pipeline import detect_craters
+from catalog.detect.pipeline import detect_craters, load_cnn
 from catalog.detect.scoring import ScoredSet, score_scene, summarize
 
 LOG = logging.getLogger(__name__)
@@ -123,15 +123,6 @@ def _fmt(value: float | None) -> str:
     return "-" if value is None else f"{value:.3f}"
 
 
-def _cnn_available() -> bool:
-    from catalog.detect.pipeline import _cnn_detector
-    try:
-        _cnn_detector(None)
-        return True
-    except (ImportError, FileNotFoundError):
-        return False
-
-
 def main(argv: list[str] | None = None) -> int:
     """Run every evaluation section whose data is present; write the JSON report."""
     parser = argparse.ArgumentParser(prog="python -m catalog.detect.evaluate", description=__doc__.splitlines()[0])
@@ -144,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.getLogger("catalog.detect.classical_image").setLevel(logging.WARNING)
     wanted = set(args.sections.split(","))
     n_sim, n_terrain = (2, 3) if args.quick else (6, 10)
-    fused = "fused" if _cnn_available() else "classical"
+    fused = "fused" if load_cnn()[0] is not None else "classical"
     if fused == "classical":
         LOG.warning("CNN weights absent: 'fused' sections run the classical detectors only")
     report: dict = {"quick": args.quick, "fused_method": fused}

@@ -31,11 +31,15 @@ class FusionConfig:
     default_sigma_diameter: relative diameter sigma of detections without one (the CNN), 0.08.
     solo_min_confidence: when a CNN table is given, craters found by one classical detector alone
         (no agreement) are kept only from this confidence (0.5; not tuned against CNN output yet).
+    dem_solo_min_confidence: when an image detector ran too, craters found in the DEM alone are kept
+        only from this confidence (0.5, tuned on sim seeds 1-3 with their NAC-DTM-like 1 m DTMs, whose
+        correlated noise makes false pits).
     """
 
     iou: float = 0.3
     default_sigma_diameter: float = 0.08
     solo_min_confidence: float = 0.5
+    dem_solo_min_confidence: float = 0.5
 
 
 def fuse(tables: dict[str, pd.DataFrame], config: FusionConfig = FusionConfig()) -> pd.DataFrame:
@@ -85,7 +89,11 @@ def fuse(tables: dict[str, pd.DataFrame], config: FusionConfig = FusionConfig())
     out["detector"] = labels
     for c in extra:
         out[c] = extra_out[c]
-    if "cnn" in tables and len(tables["cnn"]):
-        solo = ~out["detector"].str.contains("+", regex=False) & (out["detector"] != "cnn")
-        out = out[~solo | (out["confidence"] >= config.solo_min_confidence)].reset_index(drop=True)
-    return out
+    ran = {name for name, t in tables.items() if len(t)}
+    floor = np.zeros(len(out))
+    if "cnn" in ran:
+        floor[out["detector"].isin(["shadow", "dem"]).to_numpy()] = config.solo_min_confidence
+    if ran & {"cnn", "shadow"}:
+        dem_only = (out["detector"] == "dem").to_numpy()
+        floor[dem_only] = np.maximum(floor[dem_only], config.dem_solo_min_confidence)
+    return out[out["confidence"].to_numpy() >= floor].reset_index(drop=True)

@@ -38,7 +38,7 @@ class DetectConfig:
 
     dem / image / fusion / measure: the stages' settings.
     global_dem: DEM detector settings for global (360-degree) bin-averaged grids such as LOLA LDEM:
-        rim offset 0.6 px and confidence >= 0.1, tuned on LDEM_4 0-90 E vs Head 2010 (90-180 E held out).
+        rim offset 0.6 px and confidence >= 0.4, tuned on LDEM_4 0-90 E vs Head 2010 (90-180 E held out).
     cnn_weights: CNN weights file; None = ``catalog.detect.cnn.DEFAULT_WEIGHTS``.
     min_confidence: detections below this fused confidence are dropped (0.0: keep all).
     default_sigma_xy / default_sigma_diameter: sigmas, as fractions of the diameter, for detectors
@@ -50,7 +50,7 @@ class DetectConfig:
 
     dem: DemDetectorConfig = field(default_factory=DemDetectorConfig)
     global_dem: DemDetectorConfig = field(default_factory=lambda: DemDetectorConfig(rim_offset_px=0.6,
-                                                                                    min_confidence=0.1))
+                                                                                    min_confidence=0.4))
     image: ImageDetectorConfig = field(default_factory=ImageDetectorConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
     measure: MeasureConfig = field(default_factory=MeasureConfig)
@@ -63,22 +63,28 @@ class DetectConfig:
 
 
 @functools.lru_cache(maxsize=2)
-def _cnn_detector(weights: Path | None):  # noqa: ANN202 - the class is imported lazily
-    from catalog.detect.cnn import DEFAULT_WEIGHTS, CnnDetector  # torch is heavy: import on first use
-    path = Path(weights) if weights is not None else DEFAULT_WEIGHTS
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: CNN weights not found (run `make train`)")
-    return CnnDetector(path)
+def load_cnn(weights: Path | None = None) -> tuple[object | None, str]:
+    """``(CnnDetector, "")`` for ``weights`` (None = the default weights), or ``(None, reason)`` when the CNN
+    module or its weights are missing. Cached, so a missing CNN is looked for (and logged) once."""
+    try:
+        from catalog.detect.cnn import DEFAULT_WEIGHTS, CnnDetector  # torch is heavy: import on first use
+    except ImportError as exc:
+        reason = f"catalog.detect.cnn cannot be imported ({exc})"
+    else:
+        path = Path(weights) if weights is not None else DEFAULT_WEIGHTS
+        if path.is_file():
+            return CnnDetector(path), ""
+        reason = f"{path}: CNN weights not found (run `make train`)"
+    LOG.warning("CNN detector unavailable: %s; method 'fused' uses the classical detectors only", reason)
+    return None, reason
 
 
 def _run_cnn(image: np.ndarray, resolution_m: float, config: DetectConfig, required: bool) -> pd.DataFrame | None:
-    """CNN detections, or None with a warning when the CNN is unavailable and not ``required``."""
-    try:
-        detector = _cnn_detector(config.cnn_weights)
-    except (ImportError, FileNotFoundError) as exc:
+    """CNN detections, or None when the CNN is unavailable and not ``required`` (ValueError when it is)."""
+    detector, reason = load_cnn(config.cnn_weights)
+    if detector is None:
         if required:
-            raise ValueError(f"method: 'cnn' is unavailable ({exc})") from None
-        LOG.warning("CNN detector unavailable (%s); using the classical detectors only", exc)
+            raise ValueError(f"method: 'cnn' is unavailable ({reason})")
         return None
     return detector.detect(image, resolution_m)
 

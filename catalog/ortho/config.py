@@ -13,12 +13,14 @@ class FeatureConfig:
         keypoints are reported in full-resolution pixels.
     sequential_overlap: each frame is matched with this many following frames.
     max_ratio: Lowe ratio-test threshold of the SIFT matcher.
+    min_keypoints: a frame with fewer keypoints is reported as blank / featureless.
     """
 
     max_num_features: int = 4000
     max_image_size: int = 1024
     sequential_overlap: int = 5
     max_ratio: float = 0.8
+    min_keypoints: int = 30
 
 
 @dataclass(frozen=True)
@@ -75,11 +77,13 @@ class SurfaceConfig:
     res_m: output DEM spacing (m).
     correction_sigma_m: Gaussian smoothing of the point-minus-DTM correction field (m).
     min_points_per_cell: correction cells (of correction_sigma_m) need this many points to count.
+    max_point_rms_px: only tie points reprojecting this well after adjustment correct the DTM.
     """
 
     res_m: float = 0.5
     correction_sigma_m: float = 2.0
     min_points_per_cell: int = 2
+    max_point_rms_px: float = 1.0
 
 
 @dataclass(frozen=True)

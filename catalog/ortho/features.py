@@ -14,7 +14,6 @@ log = logging.getLogger(__name__)
 
 # COLMAP puts the centre of the top-left pixel at (0.5, 0.5); OpenCV (and our files) at (0, 0).
 COLMAP_PIXEL_OFFSET = 0.5
-MIN_KEYPOINTS = 30
 
 
 def reader_options(intrinsics: Intrinsics) -> pycolmap.ImageReaderOptions:
@@ -45,9 +44,9 @@ def extract_and_match(frames: list[Path], intrinsics: Intrinsics, database: Path
                               reader_options=reader_options(intrinsics), extraction_options=extraction,
                               device=pycolmap.Device.cpu)
     counts = keypoint_counts(database)
-    blank = [name for name in names if counts.get(name, 0) < MIN_KEYPOINTS]
+    blank = [name for name in names if counts.get(name, 0) < cfg.min_keypoints]
     if blank:
-        raise ValueError(f"{image_dir}: frames with fewer than {MIN_KEYPOINTS} SIFT keypoints "
+        raise ValueError(f"{image_dir}: frames with fewer than {cfg.min_keypoints} SIFT keypoints "
                          f"(blank or featureless): {', '.join(blank)}")
     matching = pycolmap.FeatureMatchingOptions()
     matching.num_threads = num_threads

@@ -31,8 +31,6 @@ from catalog.ortho.surface import Grid, refine_dem
 
 log = logging.getLogger(__name__)
 
-MAX_POINT_RMS_PX = 1.0  # tie points used for the DEM must reproject this well after adjustment
-
 
 @contextlib.contextmanager
 def _colmap_log_level() -> Iterator[None]:
@@ -121,7 +119,7 @@ def build_ortho(frames_dir: str | Path, orbital_tif: str | Path, dtm_tif: str | 
     bounds = (max(polys[:, 0].min(), ob[0]), max(polys[:, 1].min(), ob[1]),
               min(polys[:, 0].max(), ob[2]), min(polys[:, 1].max(), ob[3]))
     dem_grid = Grid.covering(bounds, config.surface.res_m)
-    good = reg.point_rms_px < MAX_POINT_RMS_PX
+    good = reg.point_rms_px < config.surface.max_point_rms_px
     dem, support = refine_dem(dtm, reg.points[good], dem_grid, config.surface)
     write_cog(out_dir / "dem.tif", dem, dem_grid.transform, orbital.crs, np.nan, "height above datum (m)")
 

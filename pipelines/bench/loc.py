@@ -80,7 +80,11 @@ def scenarios(quick: bool) -> list[Scenario]:
 
 
 def speed(n_particles: int = 10_000, n_det: int = 20, reps: int = 200, seed: int = 0) -> dict:
-    """Median ms of PF predict+update+estimate and of one parametric update with ``n_det`` detections."""
+    """Median ms of PF predict+update+estimate and of one parametric update with ``n_det`` detections.
+
+    The ``*_ms_median`` figures are thread CPU time (what one core spends; the shared machine's wall clock also
+    counts time waiting for a core), the ``*_wall_ms_median`` ones wall-clock time.
+    """
     cfg = replace(PAPER, n_craters=650)  # ~20 craters within 40 m
     world = make_world(cfg, seed)
     rng = np.random.default_rng(seed)
@@ -93,18 +97,22 @@ def speed(n_particles: int = 10_000, n_det: int = 20, reps: int = 200, seed: int
     sig = (1.0, 1.0, np.deg2rad(1.0))
     pf = ParticleFilter(world.catalog, pose, sig, n_particles=n_particles, seed=seed)
     gm = ParametricLocalizer(world.catalog, pose, sig)
-    t_pf, t_gm = [], []
+    t = {"pf_cpu": [], "pf_wall": [], "gm_cpu": [], "gm_wall": []}
     for d in dets:
-        t0 = time.perf_counter()
+        c0, w0 = time.thread_time(), time.perf_counter()
         pf.predict(0.0, 0.0, 0.0)
         pf.update(d)
         pf.estimate()
-        t1 = time.perf_counter()
+        c1, w1 = time.thread_time(), time.perf_counter()
         gm.update(d)
-        t_pf.append(t1 - t0)
-        t_gm.append(time.perf_counter() - t1)
+        t["pf_cpu"].append(c1 - c0)
+        t["pf_wall"].append(w1 - w0)
+        t["gm_cpu"].append(time.thread_time() - c1)
+        t["gm_wall"].append(time.perf_counter() - w1)
+    ms = {k: 1e3 * float(np.median(v)) for k, v in t.items()}
     return {"n_particles": n_particles, "n_detections": n_det, "reps": reps,
-            "pf_step_ms_median": 1e3 * float(np.median(t_pf)), "gm_update_ms_median": 1e3 * float(np.median(t_gm))}
+            "pf_step_ms_median": ms["pf_cpu"], "gm_update_ms_median": ms["gm_cpu"],
+            "pf_step_wall_ms_median": ms["pf_wall"], "gm_update_wall_ms_median": ms["gm_wall"]}
 
 
 def targets(res: dict, spd: dict) -> list[dict]:
@@ -153,8 +161,9 @@ def print_table(res: dict, tgt: list[dict]) -> None:
                   f"{e['err_over_crb_median']:>6.2f}{e['converged_fraction']:>6.2f}"
                   f"{s['dead_reckoning_final_median_m']:>8.2f}{e['ms_per_step_median']:>7.2f}")
     sp = res["speed"]
-    print(f"\nspeed (1 thread): PF {sp['n_particles']} particles + {sp['n_detections']} detections: "
-          f"{sp['pf_step_ms_median']:.2f} ms/step; parametric update {sp['gm_update_ms_median']:.2f} ms")
+    print(f"\nspeed (1 thread, CPU time; wall in brackets): PF {sp['n_particles']} particles + "
+          f"{sp['n_detections']} detections: {sp['pf_step_ms_median']:.2f} ({sp['pf_step_wall_ms_median']:.2f}) "
+          f"ms/step; parametric update {sp['gm_update_ms_median']:.2f} ({sp['gm_update_wall_ms_median']:.2f}) ms")
     print("\ntargets:")
     for x in tgt:
         print(f"  [{'x' if x['met'] else ' '}] {x['target']}: {x['value']}")

@@ -55,12 +55,19 @@ def traverse_with_particles(run: Run, world: World, title: str, out: Path, margi
     if len(missing):
         ax.scatter(world.truth[missing, 0], world.truth[missing, 1], s=6, c="0.8", marker="x",
                    label="craters missing from catalog")
-    for i, (k, pts) in enumerate(run.snapshots):
-        ax.scatter(pts[:, 0], pts[:, 1], s=0.3, c="tab:cyan", alpha=0.5, label="PF particles" if i == 0 else None)
+    for _, pts in run.snapshots:
+        ax.scatter(pts[:, 0], pts[:, 1], s=0.3, c="tab:cyan", alpha=0.5)
+    ax.scatter([], [], s=12, c="tab:cyan", label="PF particle snapshots")
     ax.plot(*run.truth_xy.T, "k-", lw=1.2, label="truth")
     ax.plot(*run.dr_xy.T, ":", color="tab:gray", lw=1.2, label="dead reckoning")
-    ax.plot(*np.array(run.tracks["gm"].xy).T, "-", color="tab:orange", lw=0.8, label="parametric (GMM)")
-    ax.plot(*np.array(run.tracks["pf"].xy).T, "-", color="tab:blue", lw=0.8, label="particle filter")
+    for key in ("gm", "pf"):  # estimates while "lost" (dead reckoning from the wide prior) are left out
+        tr = run.tracks[key]
+        xy = np.where(np.array(tr.tracking)[:, None], np.array(tr.xy), np.nan)
+        ax.plot(*xy.T, "-", color=_STYLE[key][1], lw=0.8, label=f"{_STYLE[key][0]} (tracking)")
+    first = int(np.argmax(run.tracks["pf"].tracking))
+    if first > 0:
+        ax.plot(*run.truth_xy[first], "*", color="tab:red", ms=12,
+                label=f"PF global fix ({run.distance_m[first]:.0f} m)")
     ax.set_aspect("equal")
     half = world.config.size_m / 2
     lo = np.maximum(run.truth_xy.min(axis=0) - margin_m, -half)
@@ -72,7 +79,7 @@ def traverse_with_particles(run: Run, world: World, title: str, out: Path, margi
     ax.set_xlabel("x east (m)")
     ax.set_ylabel("y north (m)")
     ax.set_title(title)
-    ax.legend(loc="lower left", fontsize=8, markerscale=6)
+    ax.legend(loc="lower left", fontsize=8)
     _save(fig, out)
 
 

@@ -78,11 +78,11 @@ def run_once(cfg: WorldConfig, seed: int, n_particles: int, snapshot_every: int 
         dr_err.append(float(np.hypot(dr.x - truth.x, dr.y - truth.y)))
         dr_xy.append((dr.x, dr.y))
         for name in ESTIMATORS:
-            t0 = time.perf_counter()
+            t0 = time.thread_time()  # CPU time of this thread: the shared machine's wall clock includes waiting
             est[name].predict(*inc)
             est[name].update(det)
             e = est[name].estimate()
-            _record(tracks[name], e, truth, 1e3 * (time.perf_counter() - t0))
+            _record(tracks[name], e, truth, 1e3 * (time.thread_time() - t0))
         if snapshot_every and i % snapshot_every == 0 and not est["pf"].searching:
             snaps.append((i, est["pf"].particles[:: max(1, n_particles // 1000), :2].copy()))
     return Run(seed, cfg.step_m * np.arange(1, len(odo) + 1), tracks, np.array(dr_err), np.array(crb_m),

@@ -2,12 +2,14 @@
 
 Each run builds a fresh synthetic orbital-only site (terrain, NAC-like image, DTM from ``sim``; seeds
 1000+ that no tuning used) and times the map pipeline from orbital detection to the exported catalog
-(``orbital_detect`` .. ``catalog``; the Dask workers are started, untimed, before). Also times the
+(``orbital_detect`` .. ``catalog``; the Dask workers are started and have imported the detector,
+untimed, before). Also times the
 onboard tile reader on a 500 m tile of 10^4 craters. Prints a table and writes ``build/bench/map.json``.
 """
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import logging
 import statistics
@@ -26,7 +28,7 @@ from catalog.db import write_catalog
 from onboard.tiles import read_craters
 from pipelines.map import build_site_catalog, build_stages, site_build_dir
 from pipelines.stage_config import load_map_config
-from pipelines.stage_detect import LazyCluster
+from pipelines.stage_detect import DEFAULT_DETECTOR, LazyCluster
 from pipelines.stages import run_stages
 
 log = logging.getLogger("pipelines.bench.map")
@@ -77,6 +79,7 @@ def time_build(toml: Path, build_root: Path, n_workers: int) -> tuple[float, int
     run_stages([site_stage], site_build_dir(config.site.name, build_root))  # untimed: inputs only
     with LocalCluster(n_workers=n_workers, threads_per_worker=1, dashboard_address=":0") as cluster, \
             Client(cluster) as client:
+        client.run(importlib.import_module, DEFAULT_DETECTOR.partition(":")[0])  # a running cluster has it loaded
         t0 = time.perf_counter()
         summary = build_site_catalog(toml, build_root, client=client,
                                      force=("orbital_detect", "ortho", "ortho_detect", "merge", "depth", "catalog"))

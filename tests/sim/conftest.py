@@ -9,8 +9,9 @@ from sim.terrain import TerrainConfig, make_terrain
 
 def _flat_config(size_m: float = 100.0, res_m: float = 0.2, **kw) -> TerrainConfig:
     """A terrain without background craters, boulders, roughness or albedo variation."""
-    return TerrainConfig(size_m=size_m, res_m=res_m, sfd=SizeFrequency(n_ref_per_km2=1e-9),
-                         roughness_m=0.0, albedo_variation=0.0, boulder_density_per_km2=0.0, **kw)
+    fields = {"sfd": SizeFrequency(n_ref_per_km2=1e-9), "roughness_m": 0.0, "albedo_variation": 0.0,
+              "boulder_density_per_km2": 0.0, **kw}
+    return TerrainConfig(size_m=size_m, res_m=res_m, **fields)
 
 
 @pytest.fixture

@@ -39,9 +39,10 @@ def test_lidar_points_lie_on_the_terrain(flat_terrain):
                                   lidar_scan(flat_terrain, pose, LidarConfig(), seed=1))
 
 
-def test_stereo_disparity_matches_flat_ground(flat_terrain):
-    config = StereoConfig()
-    left, right, calib = stereo_pair(flat_terrain, Pose(0.0, 0.0, 0.0), config, 90.0, 50.0, seed=0)
+def test_stereo_disparity_matches_flat_ground(flat_config):
+    # roughness flattened above 1 m: the ground stays a plane to ~3 cm but the detail gives the matcher texture
+    terrain = make_terrain(flat_config(roughness_m=0.03, roughness_corner_m=1.0), seed=0)
+    left, right, calib = stereo_pair(terrain, Pose(0.0, 0.0, 0.0), StereoConfig(), 90.0, 50.0, seed=0)
     assert left.shape == (864, 1176) and left.dtype == np.uint8
     K = np.array(calib["K"])
     assert calib["left"]["R_rover_cam"] == calib["right"]["R_rover_cam"]

@@ -1,6 +1,7 @@
 """``python -m catalog detect`` end to end: GeoTIFF, PNG, DEM-only, and bad inputs (one-line errors, no partial files)."""
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pandas as pd
 import pytest
@@ -30,7 +31,6 @@ def scene(small_tile, tmp_path_factory):
     image = sensor_image(render_shaded(small_tile.height, small_tile.res_m, 120.0, 70.0), seed=2)
     _write_tif(folder / "nac.tif", image, {"SUN_AZIMUTH_DEG": 120, "SUN_INCIDENCE_DEG": 70})
     _write_tif(folder / "dtm.tif", small_tile.height)
-    import cv2
     cv2.imwrite(str(folder / "nac.png"), image)
     return folder
 
@@ -97,10 +97,9 @@ def test_no_craters_gives_empty_valid_parquet(tmp_path, capsys):
 
 def test_cnn_method_without_weights_is_a_clear_error(scene, capsys, monkeypatch):
     from catalog.detect import pipeline
-    monkeypatch.setattr(pipeline, "DetectConfig", pipeline.DetectConfig)
-    pipeline._cnn_detector.cache_clear()
-    monkeypatch.setattr(pipeline, "_cnn_detector", lambda weights: (_ for _ in ()).throw(FileNotFoundError("w.pt")))
+    monkeypatch.setattr(pipeline, "load_cnn", lambda weights=None: (None, "w.pt: CNN weights not found"))
     code, err = _run(capsys, "--image", scene / "nac.tif", "--method", "cnn", "--out", scene / "cnn.parquet")
-    assert code == 2 and "method: 'cnn' is unavailable" in err
+    assert code == 2 and "method: 'cnn' is unavailable (w.pt: CNN weights not found)" in err
+    assert not (scene / "cnn.parquet").exists()
     code, _ = _run(capsys, "--image", scene / "nac.tif", "--method", "fused", "--out", scene / "fused.parquet")
     assert code == 0 and len(pd.read_parquet(scene / "fused.parquet")) > 0  # classical fallback

@@ -74,3 +74,6 @@ def test_fusion_drops_weak_unconfirmed_classical_detections_when_the_cnn_ran():
     assert sorted(out["detector"]) == ["cnn+shadow", "shadow"]
     assert out.loc[out["detector"] == "shadow", "confidence"].item() == 0.7
     assert len(fuse({"shadow": shadow})) == 3  # classical-only runs keep everything
+    dem = shadow.assign(image_col_px=shadow["image_col_px"] + 500.0)  # DEM-only craters next to image ones
+    out = fuse({"shadow": shadow, "dem": dem})
+    assert (out["detector"] == "shadow").sum() == 3 and (out["detector"] == "dem").sum() == 1
