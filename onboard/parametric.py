@@ -152,7 +152,10 @@ class ParametricLocalizer:
                 log.info("global fix accepted at (%.1f, %.1f)", fix.pose[0], fix.pose[1])
                 self.mean, self.cov, self._global = fix.start.copy(), fix.start_cov.copy(), None
                 for increment, past in fix.replay:
-                    self.predict(*increment) if past is None else self._update(past)
+                    if past is None:
+                        self.predict(*increment)
+                    else:
+                        self._update(past)
             return
         if not len(det):
             return
@@ -161,11 +164,9 @@ class ParametricLocalizer:
             return
         res = minimize(cost.fun, self.mean.copy(), jac=True, hess=cost.hessian, method="trust-exact",
                        options={"maxiter": self.config.max_iter})
-        cost._eval(res.x)
-        hess = 0.5 * (cost.hess + cost.hess.T)
-        evals, evecs = np.linalg.eigh(hess)
-        floor = np.linalg.eigvalsh(cost.info)[0]
-        evals = np.maximum(evals, floor)
+        hess = cost.hessian(res.x)
+        evals, evecs = np.linalg.eigh(0.5 * (hess + hess.T))
+        evals = np.maximum(evals, np.linalg.eigvalsh(cost.info)[0])  # never less informed than the prior
         self.mean = np.array([res.x[0], res.x[1], wrap_angle(res.x[2])])
         self.cov = (evecs / evals) @ evecs.T
         self._n_matched = int(np.count_nonzero(cost.p_clutter < 0.5))

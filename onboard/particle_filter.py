@@ -126,7 +126,10 @@ class ParticleFilter:
                 log.info("global fix accepted at (%.1f, %.1f)", fix.pose[0], fix.pose[1])
                 self._start(fix.start, fix.start_cov)
                 for increment, past in fix.replay:
-                    self.predict(*increment) if past is None else self._update(past)
+                    if past is None:
+                        self.predict(*increment)
+                    else:
+                        self._update(past)
             return
         if not len(det):
             return

@@ -188,6 +188,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
                         datefmt="%H:%M:%S")
+    import distributed  # noqa: F401  (sets its loggers up on import; quieten them afterwards)
+
     logging.getLogger("distributed").setLevel(logging.WARNING)
     try:
         summary = build_site_catalog(args.site, args.build_root, tuple(args.force), args.scheduler)

@@ -52,8 +52,8 @@ class TraverseRunConfig:
     sensors / localizers: which combinations to run.
     """
 
-    steps: int = 40
-    step_m: float = 2.5
+    steps: int = 30
+    step_m: float = 3.0
     turn_sigma_deg: float = 5.0
     seed: int = 2024
     prior_sigma_m: float = 2.0

@@ -23,14 +23,13 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from catalog.atomic import atomic_path, write_text_atomic  # noqa: E402
 from sim.orbital import orbital_image  # noqa: E402
-from sim.render import render_ortho  # noqa: E402
 from sim.terrain import TerrainConfig, make_terrain  # noqa: E402
 
 log = logging.getLogger(__name__)
 
 REAL_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "lro_nac_ce4" / "train"
 RES_M = 0.5
-INCIDENCES = (45.0, 55.0, 65.0, 72.0, 78.0, 84.0)
+INCIDENCES = (45.0, 55.0, 62.0, 67.0, 71.0, 74.0, 77.0, 80.0, 83.0)
 PATCH = 48
 
 
@@ -100,22 +99,16 @@ def mean_crater(image: np.ndarray, craters: pd.DataFrame, sun_az_deg: float, d_r
     return np.mean(stack, axis=0) if stack else np.full((PATCH, PATCH), np.nan)
 
 
-def synthetic_tile(seed: int, sun_az: float, sun_inc: float) -> tuple[np.ndarray, pd.DataFrame]:
-    """An 800 x 800 NAC-like image of a fresh 400 m site and its craters in image pixels."""
+def synthetic_tile(seed: int, sun_az: float, target_shadow: float) -> tuple[np.ndarray, pd.DataFrame, float]:
+    """An 800 x 800 NAC-like image of a fresh 400 m site, its craters in image pixels, and the incidence (deg)
+    among INCIDENCES whose shadow fraction is nearest ``target_shadow``."""
     terrain = make_terrain(TerrainConfig(size_m=400.0, res_m=0.2), seed=seed)
-    image, _ = orbital_image(terrain, RES_M, sun_az, sun_inc, seed=seed)
+    images = [orbital_image(terrain, RES_M, sun_az, inc, seed=seed)[0].astype(np.float32) for inc in INCIDENCES]
+    best = int(np.argmin([abs(shadow_fraction(im) - target_shadow) for im in images]))
     c = terrain.craters
-    return image.astype(np.float32), pd.DataFrame({"x": (c.x_m - terrain.x_west_m) / RES_M,
-                                                  "y": (terrain.y_north_m - c.y_m) / RES_M,
-                                                  "d": c.diameter_m / RES_M})
-
-
-def fit_incidence(seed: int, sun_az: float, target_shadow: float) -> float:
-    """Incidence (deg) among INCIDENCES whose rendered shadow fraction is nearest ``target_shadow``."""
-    terrain = make_terrain(TerrainConfig(size_m=200.0, res_m=0.2), seed=seed)
-    fractions = [shadow_fraction(cv2.resize(render_ortho(terrain.height, 0.2, sun_az, inc, albedo=terrain.albedo),
-                                            (400, 400), interpolation=cv2.INTER_AREA)) for inc in INCIDENCES]
-    return INCIDENCES[int(np.argmin(np.abs(np.array(fractions) - target_shadow)))]
+    craters = pd.DataFrame({"x": (c.x_m - terrain.x_west_m) / RES_M, "y": (terrain.y_north_m - c.y_m) / RES_M,
+                            "d": c.diameter_m / RES_M})
+    return images[best], craters, INCIDENCES[best]
 
 
 def _save(fig, path: Path) -> None:
@@ -128,8 +121,7 @@ def compare(real_png: Path, seed: int, out_dir: Path) -> dict:
     """All comparisons for one real tile; figures go to ``out_dir`` named after the tile."""
     real, real_craters = read_real(real_png)
     az = sun_azimuth_from_craters(real, real_craters)
-    inc = fit_incidence(seed, az, shadow_fraction(real))
-    sim, sim_craters = synthetic_tile(seed, az, inc)
+    sim, sim_craters, inc = synthetic_tile(seed, az, shadow_fraction(real))
     tag = real_png.stem.split("_")[0]
     # a 400 x 400 px (200 m) crop of each: enough to compare, and keeps copied real imagery small
     crop = (slice(200, 600), slice(200, 600))

@@ -103,13 +103,15 @@ def detect_dem_craters(height_px: np.ndarray, config: DemDetectorConfig = DemDet
         fit_quality = np.exp(-fit.residual_px / (0.1 * fit.diameter_px))
     inside = (fit.row >= 0) & (fit.row <= filled.shape[0] - 1) & (fit.col >= 0) & (fit.col <= filled.shape[1] - 1)
     good = fit.ok & inside
-    good &= (fit.diameter_px >= 0.8 * config.scale_space.d_min_px) & (fit.diameter_px <= 1.2 * config.scale_space.d_max_px)
+    d_range = config.scale_space
+    good &= (fit.diameter_px >= 0.8 * d_range.d_min_px) & (fit.diameter_px <= 1.2 * d_range.d_max_px)
     expected = relative_fresh_depth(fit.diameter_px)
     good &= depth_ratio >= config.min_depth_ratio * expected
     confidence = (fit.valid_fraction * fit_quality
                   * np.clip(depth_ratio / (config.confidence_depth_ratio * expected), 0.0, 1.0))
     out = pd.DataFrame({
-        "image_col_px": fit.col, "image_row_px": fit.row, "image_diameter_px": fit.diameter_px - 2 * config.rim_offset_px,
+        "image_col_px": fit.col, "image_row_px": fit.row,
+        "image_diameter_px": fit.diameter_px - 2 * config.rim_offset_px,
         "depth_px": fit.depth, "sigma_xy_px": fit.sigma_centre_px, "sigma_diameter_px": fit.sigma_diameter_px,
         "sigma_depth_px": fit.sigma_depth, "confidence": confidence,
     })[good & (confidence >= config.min_confidence)].reset_index(drop=True)

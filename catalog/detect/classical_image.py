@@ -37,6 +37,9 @@ class ImageDetectorConfig:
     sfs_max_incidence_deg: shape-from-shading is used up to this incidence (80).
     arcs_min_incidence_deg: shadow arcs are used from this incidence (55).
     nms_iou: circle IoU merging the two views (0.4).
+    arc_solo_min_confidence: where shape-from-shading ran, shadow arcs it does not confirm are kept only
+        from this confidence (0.4, sim seeds 1-3: on rough sites they are mostly shadows of roughness); confirmed
+        arcs still give their shadow length to the merged crater.
     """
 
     shading: ShadingConfig = field(default_factory=ShadingConfig)
@@ -45,6 +48,7 @@ class ImageDetectorConfig:
     sfs_max_incidence_deg: float = 80.0
     arcs_min_incidence_deg: float = 55.0
     nms_iou: float = 0.4
+    arc_solo_min_confidence: float = 0.4
 
 
 @dataclass(frozen=True)
@@ -75,7 +79,8 @@ def detect_image_craters(image: np.ndarray, sun_azimuth_deg: float | None = None
     if not 0.0 < incidence < 90.0:
         raise ValueError(f"sun_incidence_deg: expected a value in (0, 90), got {incidence}")
     parts = []
-    if incidence <= config.sfs_max_incidence_deg:
+    sfs_ran = incidence <= config.sfs_max_incidence_deg
+    if sfs_ran:
         relief = pseudo_height(rel, sun_azimuth_deg, incidence, config.shading)
         found = detect_dem_craters(relief, config.relief, source=source)
         parts.append(found.assign(shadow_length_px=np.nan)[IMAGE_COLUMNS])
@@ -86,11 +91,15 @@ def detect_image_craters(image: np.ndarray, sun_azimuth_deg: float | None = None
     if len(craters):
         groups = nms_groups(craters[["image_col_px", "image_row_px", "image_diameter_px"]].to_numpy(),
                             craters["confidence"].to_numpy(), config.nms_iou)
+        lengths = craters["shadow_length_px"].to_numpy(float)
+        confidence = craters["confidence"].to_numpy(float)
+        is_arc = np.isfinite(lengths)
+        # an arc alone (no shape-from-shading member) must be confident where shape-from-shading ran
+        groups = [g for g in groups if not (sfs_ran and is_arc[g].all()
+                                            and confidence[g].max() < config.arc_solo_min_confidence)]
         merged = craters.iloc[[g[0] for g in groups]].copy()
         # keep the shadow length measured by the arc view where either view found the crater
-        lengths = craters["shadow_length_px"].to_numpy(float)
-        merged["shadow_length_px"] = [np.nanmax(lengths[g]) if np.isfinite(lengths[g]).any() else np.nan
-                                      for g in groups]
+        merged["shadow_length_px"] = [np.nanmax(lengths[g]) if is_arc[g].any() else np.nan for g in groups]
         craters = merged.reset_index(drop=True)
     LOG.debug("%s: %d image craters", source, len(craters))
     return ImageDetections(craters=craters, sun_azimuth_deg=float(sun_azimuth_deg), sun_incidence_deg=incidence)

@@ -131,7 +131,8 @@ def lola_scene(lola_dir: Path, lon_range: tuple[float, float] = (0.0, 180.0), mi
                                 radius_px * np.sin(lat), circles[:, 2]])
 
     keep = in_region(truth) & (truth[:, 2] >= min_px)
-    return Scene(name=f"lola-ldem4-head2010-{lon_range[0]:.0f}-{lon_range[1]:.0f}E", resolution_m=pixel_m, truth=truth, truth_keep=keep, min_det_px=min_px,
+    return Scene(name=f"lola-ldem4-head2010-{lon_range[0]:.0f}-{lon_range[1]:.0f}E", resolution_m=pixel_m,
+                 truth=truth, truth_keep=keep, min_det_px=min_px,
                  dem=raster.data, transform=raster.transform, crs=raster.crs, det_region=in_region, metric=metric)
 
 

@@ -72,8 +72,8 @@ def shadow_depths(diameter_px: np.ndarray, shadow_length_px: np.ndarray, sun_inc
         depth = tan_e * diameter ** 2 / (4.0 * (diameter - clipped))
         d_length = depth / (diameter - clipped) * config.shadow_length_sigma_px
         sigma_inc = 0.0 if incidence_known else config.estimated_incidence_sigma_deg
-        d_angle = depth / (np.sin(np.radians(90.0 - sun_incidence_deg)) * np.cos(np.radians(90.0 - sun_incidence_deg))) \
-            * np.radians(sigma_inc)
+        elevation = np.radians(90.0 - sun_incidence_deg)
+        d_angle = depth / (np.sin(elevation) * np.cos(elevation)) * np.radians(sigma_inc)  # d tan(e) / tan(e)
         sigma = np.hypot(d_length, d_angle)
     truncated = length >= _MAX_SHADOW_FRACTION * diameter
     sigma = np.where(truncated, np.maximum(sigma, 0.5 * depth), sigma)

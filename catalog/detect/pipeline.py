@@ -199,7 +199,8 @@ def detect_craters(image: np.ndarray | None = None, dem: np.ndarray | None = Non
     floor = config.min_sigma_px
     sigma_xy_px = fused.get("sigma_xy_px", pd.Series(np.nan, index=fused.index)).to_numpy(float)
     sigma_d_px = fused.get("sigma_diameter_px", pd.Series(np.nan, index=fused.index)).to_numpy(float)
-    sigma_xy_px = np.maximum(np.where(np.isfinite(sigma_xy_px), sigma_xy_px, config.default_sigma_xy * diameter_px), floor)
+    sigma_xy_px = np.maximum(np.where(np.isfinite(sigma_xy_px), sigma_xy_px, config.default_sigma_xy * diameter_px),
+                             floor)
     sigma_d_px = np.maximum(np.where(np.isfinite(sigma_d_px), sigma_d_px, config.default_sigma_diameter * diameter_px),
                             floor)
     col, row = fused["image_col_px"].to_numpy(float), fused["image_row_px"].to_numpy(float)

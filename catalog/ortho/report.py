@@ -53,6 +53,10 @@ def trajectory_png(path: Path, names: list[str], poses: dict[str, FramePose], in
     plt.close(fig)
 
 
+def _fmt_box(box: list[float] | None) -> str:
+    return "-" if box is None else "(" + ", ".join(f"{v:.1f}" for v in box) + ")"
+
+
 def write_report(out_dir: Path, report: dict) -> None:
     """``report.json`` and a Markdown summary ``report.md`` next to it."""
     write_text_atomic(out_dir / "report.json", json.dumps(report, indent=1))
@@ -66,7 +70,7 @@ def write_report(out_dir: Path, report: dict) -> None:
         f"{report['control_rms_m']:.3f} m ({report['control_rms_px']:.3f} px)",
         f"- ortho-mosaic: {report['ortho']['res_m']} m/px, {report['ortho']['shape'][1]} x "
         f"{report['ortho']['shape'][0]} px, covered {report['ortho']['covered_m2']:.0f} m^2, footprint "
-        f"{report['ortho']['footprint_m']}",
+        f"(xmin, ymin, xmax, ymax) {_fmt_box(report['ortho']['footprint_m'])} m",
         f"- refined DEM: {report['dem']['res_m']} m/px, SfM-corrected on {report['dem']['supported_fraction']:.1%} "
         "of its cells",
         f"- runtime: {report['runtime_s']:.0f} s wall, {report['cpu_s']:.0f} s CPU (all threads)", "",

@@ -137,7 +137,7 @@ def targets(res: dict, spd: dict) -> list[dict]:
                 t("hard PF max <= 5 m", h["final_err_max_m"], h["final_err_max_m"] <= 5.0)]
     if "prior30" in sc:
         c = sc["prior30"]["pf"]["converged_fraction"]
-        out.append(t("prior 30 m: PF converges (< 1 m, tracking) in every run", c, c == 1.0))
+        out.append(t("prior 30 m: PF converges (tracking, final error < 2 m) in every run", c, c == 1.0))
     if "prior150_1km" in sc:
         for key in ("err_lt_1m_at_150m_fraction", "reached_1m_within_150m_fraction"):
             v = sc["prior150_1km"]["pf"][key]

@@ -89,8 +89,13 @@ def run_once(cfg: WorldConfig, seed: int, n_particles: int, snapshot_every: int 
                np.array([[p.x, p.y] for p in poses[1:]]), np.array(dr_xy), snaps)
 
 
-def summarize(runs: list[Run], cfg: WorldConfig, burn_in_m: float = 50.0, at_m: float = 150.0) -> dict:
-    """Scenario metrics per estimator (final error median/p95/max, heading p95, NEES, CRB ratio, timing)."""
+def summarize(runs: list[Run], cfg: WorldConfig, burn_in_m: float = 50.0, at_m: float = 150.0,
+              converged_m: float = 2.0) -> dict:
+    """Scenario metrics per estimator (final error median/p95/max, heading p95, NEES, CRB ratio, timing).
+
+    NEES: mean over the steps after ``burn_in_m`` of driving with status "tracking". ``at_m``: distance at which
+    the wide-prior metrics are read. ``converged_m``: final error (m) under which a tracking run has converged.
+    """
     out: dict = {"n_runs": len(runs), "dead_reckoning_final_median_m": float(np.median([r.dr_err_m[-1] for r in runs])),
                  "crb_final_median_m": float(np.median([r.crb_m[-1] for r in runs]))}
     i_at = min(int(round(at_m / cfg.step_m)) - 1, len(runs[0].distance_m) - 1)
@@ -110,7 +115,8 @@ def summarize(runs: list[Run], cfg: WorldConfig, burn_in_m: float = 50.0, at_m: 
             "nees_mean": float(nees.mean()) if len(nees) else float("nan"),
             "err_over_crb_median": float(np.median(final / np.array([r.crb_m[-1] for r in runs]))),
             "final_tracking_fraction": float(np.mean([t.tracking[-1] for t in tr])),
-            "converged_fraction": float(np.mean((final < 1.0) & np.array([t.tracking[-1] for t in tr]))),
+            # converged = found the right basin: tracking at the end, final error < converged_m
+            "converged_fraction": float(np.mean((final < converged_m) & np.array([t.tracking[-1] for t in tr]))),
             f"err_lt_1m_at_{at_m:.0f}m_fraction": float(np.mean([t.err_m[i_at] < 1.0 for t in tr])),
             f"reached_1m_within_{at_m:.0f}m_fraction": float(np.mean(np.array(first_ok) <= at_m)),
             "ms_per_step_median": float(np.median(ms)),

@@ -134,6 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
                         datefmt="%H:%M:%S")
+    logging.getLogger("distributed").setLevel(logging.WARNING)
     result = run(BenchConfig(size_m=args.size_m, seeds=tuple(args.seeds), workers=tuple(args.workers),
                              method=args.method))
     print(f"\nbench-map: {result['area_km2_per_site']:.2f} km^2 sites at 0.5 m/px, method {args.method}")

@@ -6,7 +6,7 @@ boulders around it) and the rover is placed facing it from several approach azim
 the simulated scan or stereo pair; the table gives the detection probability Pd, the 3-sigma (99.7th percentile)
 centre and diameter errors of the detections, and the false alarms per scan (detections matching no crater of the
 truth table). Each view is also run in prior-guided mode (truth catalog, pose belief ~1 m / 1 deg off), the paper's key
-finding. The paper's three stereo failure cases are measured separately. Seeds 1000+ were never used for
+finding. The paper's three stereo failure cases are measured separately. Seeds 2000+ were never used for
 tuning. Writes ``build/bench/onboard_kpp.json``.
 """
 from __future__ import annotations
@@ -45,7 +45,7 @@ class KppConfig:
 
     target_degradation: degradation of the stamped crater (0 fresh .. 1 flat; 0.3 gives depth/D = 0.155).
     approach_deg: azimuths (map frame, CCW from +x) from which the rover looks at the crater.
-    seeds: terrain seeds per sensor (held out: tuning used seeds < 100).
+    seeds: terrain seeds per sensor (held out: tuning used seeds 0-11 and 1000).
     patch_m / res_m: side and pixel of the synthetic patch around the crater.
     match_frac / match_min_m: a detection matches a crater when its centre is within max(match_min_m,
         match_frac * D) and its diameter within 50 %.
@@ -59,7 +59,7 @@ class KppConfig:
     near_rim_ranges_m: tuple[float, ...] = (5.0, 10.0, 15.0, 20.0, 25.0)
     target_degradation: float = 0.3
     approach_deg: tuple[float, ...] = (0.0, 90.0, 180.0, 270.0)
-    seeds: dict[str, tuple[int, ...]] = field(default_factory=lambda: {"lidar": (1000, 1001), "stereo": (1000,)})
+    seeds: dict[str, tuple[int, ...]] = field(default_factory=lambda: {"lidar": (2000, 2001), "stereo": (2000,)})
     patch_m: float = 150.0
     res_m: float = 0.2
     match_frac: float = 0.25

@@ -76,10 +76,10 @@ def test_nan_returns_are_ignored(scan):
 
 def test_cycle_time_within_budget(scan):
     detect_lidar(scan)
-    t0 = time.perf_counter()
+    t0 = time.process_time()                      # CPU time: the cost on one core, whatever else the machine runs
     for _ in range(3):
         detect_lidar(scan)
-    assert (time.perf_counter() - t0) / 3 < 0.4   # budget 0.2 s; margin for a loaded CI machine
+    assert (time.process_time() - t0) / 3 < 0.4   # budget 0.2 s per cycle; margin for slower CI cores
 
 
 def test_config_is_honoured(scan):

@@ -1,4 +1,5 @@
-"""``python -m catalog detect`` end to end: GeoTIFF, PNG, DEM-only, and bad inputs (one-line errors, no partial files)."""
+"""``python -m catalog detect`` end to end: GeoTIFF, PNG, DEM-only, and bad inputs (one-line errors, no partial
+files)."""
 from __future__ import annotations
 
 import cv2
