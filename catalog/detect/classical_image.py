@@ -17,6 +17,7 @@ import pandas as pd
 
 from catalog.detect.circles import nms_groups
 from catalog.detect.classical_dem import DemDetectorConfig, detect_dem_craters
+from catalog.detect.scale_space import ScaleSpaceConfig
 from catalog.detect.shading import (ShadingConfig, estimate_sun_azimuth, estimate_sun_incidence, pseudo_height,
                                     relative_radiance)
 from catalog.detect.shadow_arcs import ARC_COLUMNS, ShadowArcConfig, detect_shadow_arcs
@@ -32,8 +33,9 @@ class ImageDetectorConfig:
     """Image detector parameters.
 
     shading / arcs: shape-from-shading and shadow-arc settings.
-    relief: DEM detector run on the pseudo-height; its depth threshold is in pseudo-height units, which
-        underestimate shadowed bowls: 0.03 (tuned on sim seeds 1-3).
+    relief: DEM detector run on the pseudo-height; its thresholds are in pseudo-height units, which
+        underestimate shadowed bowls: depth/D 0.03 (tuned on sim seeds 1-3), scale-space response 0.003
+        (NAC training tiles; neutral on sim).
     sfs_max_incidence_deg: shape-from-shading is used up to this incidence (80).
     arcs_min_incidence_deg: shadow arcs are used from this incidence (55).
     nms_iou: circle IoU merging the two views (0.4).
@@ -44,7 +46,8 @@ class ImageDetectorConfig:
 
     shading: ShadingConfig = field(default_factory=ShadingConfig)
     arcs: ShadowArcConfig = field(default_factory=ShadowArcConfig)
-    relief: DemDetectorConfig = field(default_factory=lambda: DemDetectorConfig(min_depth_ratio=0.03))
+    relief: DemDetectorConfig = field(default_factory=lambda: DemDetectorConfig(
+        min_depth_ratio=0.03, scale_space=ScaleSpaceConfig(min_response=0.003)))
     sfs_max_incidence_deg: float = 80.0
     arcs_min_incidence_deg: float = 55.0
     nms_iou: float = 0.4
