@@ -2,9 +2,9 @@
 
 Per seed: camera centre / attitude error vs ``descent/cameras.json``, ortho-mosaic registration vs a true
 ortho rendered from the truth DEM (dense tile-wise phase correlation), refined-DEM error under the lowest
-frames, runtime.  Prints a table and writes ``build/bench/ortho.json``.
+frames, runtime (wall and CPU).  Prints a table and writes ``build/bench/ortho.json``.
 
-    python -m pipelines.bench.ortho [--seeds 1000 1001] [--size-m 1000] [--out build/bench]
+    python -m pipelines.bench.ortho [--seeds 1000 1001] [--size-m 1000] [--out build/bench] [--reuse-runs]
 """
 from __future__ import annotations
 
@@ -13,7 +13,6 @@ import json
 import logging
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import cv2
@@ -40,14 +39,15 @@ def pose_errors(estimated: dict[str, FramePose], truth: dict[str, FramePose]) ->
 
 
 def registration_offsets(image: np.ndarray, reference: np.ndarray, tile_px: int = 64,
-                         min_response: float = 0.1) -> np.ndarray:
+                         min_response: float = 0.1, max_shift_px: float = 8.0) -> tuple[np.ndarray, int]:
     """Dense correlation: per fully valid tile the (dx, dy) shift (px) of ``image`` against ``reference``.
 
-    Tiles (``tile_px`` square) with NaN in either image, no texture or a weak phase-correlation peak
-    (< ``min_response``) are skipped.  Returns (N, 2).
+    Tiles (``tile_px`` square) with NaN in either image or no texture are skipped; tiles whose correlation
+    failed (peak response < ``min_response`` or a shift beyond ``max_shift_px``, i.e. no true match within
+    the tile) are counted as rejected.  Returns (offsets (N, 2), number of rejected tiles).
     """
     window = cv2.createHanningWindow((tile_px, tile_px), cv2.CV_64F)
-    out = []
+    out, rejected = [], 0
     for r in range(0, image.shape[0] - tile_px + 1, tile_px):
         for c in range(0, image.shape[1] - tile_px + 1, tile_px):
             a = reference[r:r + tile_px, c:c + tile_px].astype(np.float64)
@@ -55,9 +55,11 @@ def registration_offsets(image: np.ndarray, reference: np.ndarray, tile_px: int 
             if not (np.isfinite(a).all() and np.isfinite(b).all()) or a.std() < 1e-6 or b.std() < 1e-6:
                 continue
             (dx, dy), response = cv2.phaseCorrelate(a - a.mean(), b - b.mean(), window)
-            if response >= min_response:
+            if response >= min_response and np.hypot(dx, dy) <= max_shift_px:
                 out.append((dx, dy))
-    return np.asarray(out, float).reshape(-1, 2)
+            else:
+                rejected += 1
+    return np.asarray(out, float).reshape(-1, 2), rejected
 
 
 def _read(path: Path):
@@ -101,7 +103,8 @@ def evaluate(site_dir: Path, out_dir: Path, report: dict, n_lowest: int = 3) -> 
     ortho, otf = _read(out_dir / "ortho.tif")
     ref_img, rtf = true_ortho(site_dir, otf.a)
     ref = _resample_onto(ref_img, rtf, ortho.shape, otf)
-    offsets = registration_offsets(ortho, np.where(np.isfinite(ortho), ref, np.nan))
+    offsets, rejected = registration_offsets(ortho, np.where(np.isfinite(ortho), ref, np.nan))
+    shift_m = np.hypot(offsets[:, 0], offsets[:, 1]) * otf.a
     dem, dtf = _read(out_dir / "dem.tif")
     tdem, ttf = _read(site_dir / "truth" / "dem.tif")
     href = _resample_onto(tdem, ttf, dem.shape, dtf)
@@ -122,11 +125,12 @@ def evaluate(site_dir: Path, out_dir: Path, report: dict, n_lowest: int = 3) -> 
         "center_m_mean": float(errs["center_m"].mean()), "center_m_max": float(errs["center_m"].max()),
         "attitude_deg_mean": float(errs["attitude_deg"].mean()),
         "attitude_deg_max": float(errs["attitude_deg"].max()),
-        "ortho_rms_m": float(np.sqrt(np.mean(np.sum(offsets ** 2, axis=1))) * otf.a) if len(offsets) else None,
-        "ortho_tiles": int(len(offsets)),
+        "ortho_rms_m": float(np.sqrt(np.mean(shift_m ** 2))) if len(offsets) else None,
+        "ortho_median_m": float(np.median(shift_m)) if len(offsets) else None,
+        "ortho_tiles": int(len(offsets)), "ortho_tiles_rejected": int(rejected),
         "dem_rms_m": float(np.sqrt(np.mean(dz ** 2))), "dem_bias_m": float(dz.mean()),
         "control_rms_m": report["control_rms_m"], "reprojection_rms_px": report["reprojection_rms_px"],
-        "runtime_s": report["runtime_s"],
+        "runtime_s": report["runtime_s"], "cpu_s": report.get("cpu_s"),
     }
 
 
@@ -144,18 +148,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=list(HELD_OUT_SEEDS))
     ap.add_argument("--size-m", type=float, default=1000.0)
     ap.add_argument("--out", type=Path, default=Path("build/bench"))
+    ap.add_argument("--reuse-runs", action="store_true", help="score existing runs instead of rebuilding them")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     rows = {}
     for seed in args.seeds:
         site, out = args.out / "ortho" / f"site_{seed}", args.out / "ortho" / f"run_{seed}"
         _make_site(site, seed, args.size_m)
-        t0 = time.perf_counter()
-        report = build_ortho(site / "descent", site / "orbital" / "nac.tif", site / "orbital" / "dtm.tif", out,
-                             OrthoConfig(seed=seed))
-        report["runtime_s"] = time.perf_counter() - t0
+        if args.reuse_runs and (out / "report.json").is_file():
+            report = json.loads((out / "report.json").read_text())
+        else:
+            report = build_ortho(site / "descent", site / "orbital" / "nac.tif", site / "orbital" / "dtm.tif", out,
+                                 OrthoConfig(seed=seed))
         rows[seed] = evaluate(site, out, report)
-    keys = ["n_registered", "center_m_mean", "attitude_deg_mean", "ortho_rms_m", "dem_rms_m", "runtime_s"]
+    keys = ["n_registered", "center_m_mean", "attitude_deg_mean", "ortho_rms_m", "ortho_median_m", "dem_rms_m",
+            "runtime_s", "cpu_s"]
     median = {k: float(np.median([r[k] for r in rows.values() if r[k] is not None])) for k in keys}
     print(f"{'seed':>6} " + " ".join(f"{k:>18}" for k in keys))
     for seed, r in rows.items():

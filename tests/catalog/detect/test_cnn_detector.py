@@ -15,34 +15,24 @@ def test_missing_weights_names_the_path_and_make_train(tmp_path) -> None:
         CnnDetector(weights=missing)
 
 
-def _bowl_scene(craters: list[tuple[float, float, float]], size: int = 512, res_m: float = 0.5) -> np.ndarray:
-    """NAC-like rendering of parabolic bowls (col, row, D px; depth D/5, raised rim) on gently rough ground."""
-    from sim.render import render_ortho
-
-    rng = np.random.default_rng(0)
-    yy, xx = np.mgrid[:size, :size].astype(np.float32)
-    height = rng.normal(0.0, 0.02, (size, size)).astype(np.float32)
-    for col, row, d in craters:
-        rho = np.hypot(xx - col, yy - row) / (d / 2.0)
-        depth = 0.2 * d * res_m
-        bowl = np.where(rho < 1.0, depth * (rho ** 2 - 1.0), 0.08 * depth * np.exp(-((rho - 1.0) / 0.25) ** 2))
-        height += bowl.astype(np.float32)
-    radiance = render_ortho(height, res_m, sun_azimuth_deg=270.0, sun_incidence_deg=60.0)
-    return (np.clip(radiance / radiance.max(), 0, 1) * 255).astype(np.uint8)
-
-
 @needs_weights
-def test_rendered_craters_are_found_at_the_right_place_and_size() -> None:
-    truth = np.array([(120.0, 140.0, 14.0), (300.0, 330.0, 30.0), (380.0, 140.0, 90.0)])
-    det = CnnDetector(weights=DEFAULT_WEIGHTS, threads=2).detect(_bowl_scene([tuple(t) for t in truth]), 0.5)
+def test_rendered_synthetic_craters_are_found_at_the_right_place_and_size() -> None:
+    """A held-out ``sim`` rendering (seed never used in training): most clear craters are matched by
+    the project rule (centre and diameter within 0.25 D) and the matched sizes are unbiased."""
+    from catalog.detect.cnn.synthetic import render_sample
+    from catalog.detect.matching import match_detections
+
+    source = render_sample(seed=2024)
+    det = CnnDetector(weights=DEFAULT_WEIGHTS, threads=2).detect(source.image, 0.5)
     assert list(det.columns) == list(COLUMNS)
     assert det["confidence"].between(0.0, 1.0).all()
-    xy = det[["image_col_px", "image_row_px"]].to_numpy()
-    for col, row, d in truth:
-        offset = np.hypot(xy[:, 0] - col, xy[:, 1] - row)
-        best = int(np.argmin(offset))
-        assert offset[best] <= 0.25 * d, (col, row, d, det.iloc[best].to_dict())
-        assert abs(det["image_diameter_px"].iloc[best] - d) <= 0.25 * d
+    clear = source.craters[(source.craters[:, 2] >= 16) & (source.craters[:, 2] <= 150)]
+    assert len(clear) >= 10
+    result = match_detections(det[list(COLUMNS[:3])].to_numpy(), det["confidence"].to_numpy(), clear)
+    assert result.truth_matched.mean() >= 0.6
+    matched = result.det_truth_index[result.det_tp]
+    rel = det["image_diameter_px"].to_numpy()[result.det_tp] / clear[matched, 2] - 1.0
+    assert abs(float(np.median(rel))) < 0.1
 
 
 @needs_weights

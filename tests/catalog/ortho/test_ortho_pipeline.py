@@ -66,8 +66,8 @@ def test_ortho_aligns_with_the_true_texture_and_dem_matches_truth(built, scene):
     ok = np.isfinite(ortho) & np.isfinite(ref)
     assert ok.mean() > 0.5
     assert np.corrcoef(ortho[ok], ref[ok])[0, 1] > 0.9
-    offsets = registration_offsets(np.where(ok, ortho, np.nan), np.where(ok, ref, np.nan), tile_px=64)
-    assert len(offsets) > 20
+    offsets, rejected = registration_offsets(np.where(ok, ortho, np.nan), np.where(ok, ref, np.nan), tile_px=64)
+    assert len(offsets) > 20 and rejected <= 0.05 * len(offsets)
     assert np.sqrt(np.mean(np.sum(offsets ** 2, axis=1))) * 0.2 < 0.1  # metres
     dem, href = _truth_on(out / "dem.tif", "height", truth)
     ok = np.isfinite(dem) & np.isfinite(href)
