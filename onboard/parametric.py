@@ -126,6 +126,13 @@ class ParametricLocalizer:
             self._global = GlobalLocalizer(cmap, self.mean, self.cov, self.motion, self.config.measurement,
                                            self.config.global_search)
 
+    def set_map(self, cmap: CraterMap) -> None:
+        """Swap the crater map (e.g. a new catalog window as the rover moves) keeping the current belief.
+
+        A global search that is still running keeps the map it started with until it converges.
+        """
+        self.cmap = cmap
+
     @property
     def searching(self) -> bool:
         """True while the global constellation search runs (no absolute fix yet)."""

@@ -99,6 +99,14 @@ class ParticleFilter:
         self.log_w = np.zeros(self.n)
         self._w = None
 
+    def set_map(self, cmap: CraterMap) -> None:
+        """Swap the crater map (e.g. a new catalog window as the rover moves) keeping the particle set.
+
+        A global search that is still running keeps the map it started with until it converges.
+        """
+        self.cmap = cmap
+        self._field = None
+
     # -- filter steps -----------------------------------------------------------------------------------------
     @property
     def searching(self) -> bool:

@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from catalog.atomic import atomic_path, write_text_atomic
 from onboard import Pose
+from onboard.detect import LidarDetectorConfig
 from onboard.geometry import compose, wrap_angle
 from onboard.localizer import Localizer, LocalizerConfig
 from onboard.tiles import read_craters
@@ -50,6 +51,9 @@ class TraverseRunConfig:
     prior_sigma_m / prior_sigma_deg: 1-sigma error of the initial pose given to the localizers (the initial
         estimate is drawn from it around the true start).
     sensors / localizers: which combinations to run.
+    start: (x_m, y_m, heading_deg) of the drive in the map frame; None = the simulator's default (near the centre).
+    course_deg: when set, every step heads along this course (CCW from east) +- turn_sigma_deg, e.g. a straight
+        drive past chosen craters; None = a random walk.
     """
 
     steps: int = 30
@@ -60,6 +64,8 @@ class TraverseRunConfig:
     prior_sigma_deg: float = 2.0
     sensors: tuple[str, ...] = SENSORS
     localizers: tuple[str, ...] = LOCALIZERS
+    start: tuple[float, float, float] | None = None
+    course_deg: float | None = None
 
     def __post_init__(self) -> None:
         if set(self.sensors) - set(SENSORS) or set(self.localizers) - set(LOCALIZERS):
@@ -70,9 +76,12 @@ class TraverseRunConfig:
 
 def simulate_drive(site_dir: Path, out_dir: Path, config: TraverseRunConfig) -> pd.DataFrame:
     """Run the simulator's traverse over the site; returns the poses table (true and odometry)."""
+    from sim.rover import LidarConfig
     from sim.traverse import TraverseConfig, write_traverse
 
-    sim_cfg = TraverseConfig(steps=config.steps, step_m=config.step_m, turn_sigma_deg=config.turn_sigma_deg)
+    lidar = LidarConfig(mount_height_m=LidarDetectorConfig().sensor_height_m)   # the mast the detector expects
+    sim_cfg = TraverseConfig(steps=config.steps, step_m=config.step_m, turn_sigma_deg=config.turn_sigma_deg,
+                             course_deg=config.course_deg, start=config.start, lidar=lidar)
     return write_traverse(site_dir, out_dir, sim_cfg, sensors=config.sensors, seed=config.seed)
 
 
@@ -185,14 +194,15 @@ def plot_errors(poses: pd.DataFrame, runs: dict[str, pd.DataFrame], dr: np.ndarr
 
 
 def run_traverse(site_name: str, config: TraverseRunConfig = TraverseRunConfig(),
-                 build_root: Path = BUILD_ROOT) -> dict[str, Any]:
+                 build_root: Path = BUILD_ROOT, out_dir: Path | None = None) -> dict[str, Any]:
     """Simulate and replay the closed-loop traverse of ``build_root/site_name``; returns the summary dict.
 
+    Outputs go to ``out_dir`` (default ``build_root/site_name/traverse``).
     Raises FileNotFoundError when the site or its catalog has not been built (``make map SITE=name``).
     """
     site_dir = build_root / site_name / "site"
     catalog_dir = build_root / site_name / "catalog"
-    out_dir = build_root / site_name / "traverse"
+    out_dir = out_dir if out_dir is not None else build_root / site_name / "traverse"
     for need in (site_dir / "site.json", catalog_dir / "manifest.json"):
         if not need.is_file():
             raise FileNotFoundError(f"{need}: missing; build the site first with `make map SITE={site_name}`")

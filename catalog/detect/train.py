@@ -27,14 +27,13 @@ from catalog.detect.cnn.calibration import Calibration, fit_calibration
 from catalog.detect.cnn.detector import CnnDetector, InferenceConfig, bundle_config
 from catalog.detect.cnn.loss import crater_loss
 from catalog.detect.cnn.model import CraterNet, ModelConfig
-from catalog.detect.cnn.nac import VALIDATION_TILES, load_nac_sources, nac_tile_names
+from catalog.detect.cnn.nac import DEFAULT_NAC_DIR, VALIDATION_TILES, load_nac_sources, nac_tile_names
 from catalog.detect.cnn.sampler import PatchSampler, SamplerConfig
 from catalog.detect.cnn.sources import Source
-from catalog.detect.cnn.synthetic import SynthConfig, load_synthetic
+from catalog.detect.cnn.synthetic import DEFAULT_CACHE, SynthConfig, load_synthetic
 
 log = logging.getLogger("catalog.detect.train")
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
 WEIGHTS_NAME = "crater_cnn.pt"
 
 
@@ -112,9 +111,9 @@ def main(argv: list[str] | None = None) -> int:
     """Command line entry point (see the module docstring)."""
     parser = argparse.ArgumentParser(prog="python -m catalog.detect.train", description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="output folder, e.g. models/crater_cnn")
-    parser.add_argument("--nac-dir", type=Path, default=REPO_ROOT.parent / "shared/data/lro_nac_ce4/train",
+    parser.add_argument("--nac-dir", type=Path, default=DEFAULT_NAC_DIR,
                         help="real NAC tiles with labels (default ../shared/data/lro_nac_ce4/train)")
-    parser.add_argument("--cache", type=Path, default=REPO_ROOT / "build/cnn_data",
+    parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE,
                         help="cache of synthetic training images (default build/cnn_data)")
     parser.add_argument("--sim-images", type=int, default=64,
                         help="synthetic training images, sim seeds 0..N-1 (64; 0 = real tiles only)")
@@ -127,6 +126,11 @@ def main(argv: list[str] | None = None) -> int:
                              "the floating-point reduction order and hence the weights slightly)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    for name in ("steps", "threads"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name}: must be >= 1, got {getattr(args, name)}")
+    if args.sim_images < 0:
+        parser.error(f"--sim-images: must be >= 0, got {args.sim_images}")
     torch.set_num_threads(args.threads)
     try:
         names = nac_tile_names(args.nac_dir)

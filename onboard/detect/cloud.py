@@ -145,13 +145,17 @@ def search_craters(cloud: PreparedCloud, config: CloudDetectorConfig, sensor_xy:
                    exclude: list[RimFit] | None = None) -> list[RimFit]:
     """Blind search: segment depressions in ``cloud`` and fit a crater to each; returns the accepted fits.
 
-    Fits overlapping one of ``exclude`` (craters already explained, e.g. by prior-guided fits) are dropped.
+    Candidates inside one of ``exclude`` (craters already explained, e.g. by prior-guided fits) are not fitted,
+    and fits overlapping one of them are dropped.
     """
     if len(cloud.x) == 0:
         return []
     bounds = (0.5 * config.min_diameter_m, 0.5 * config.max_diameter_m)
+    explained = exclude or []
     fits: list[RimFit] = []
     for cand in find_depressions(cloud.x, cloud.y, cloud.dz, config.depression, sensor_xy):
+        if any(np.hypot(cand.cx - e.cx, cand.cy - e.cy) < e.radius for e in explained):
+            continue
         shift = config.far_wall_shift * cand.radius
         inits = [(cand.cx, cand.cy, cand.radius),
                  (cand.cx - shift * cand.view_dir[0], cand.cy - shift * cand.view_dir[1], cand.radius * 1.2)]

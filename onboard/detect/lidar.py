@@ -14,10 +14,10 @@ from onboard.detect.types import CraterDetections
 class LidarDetectorConfig:
     """Lidar detector parameters: per-point height noise ``noise_m`` (m, 1 sigma; dominated by the terrain
     roughness that no crater model explains, not by the ~2 cm range noise), the height of the lidar origin above
-    the rover-frame origin ``sensor_height_m`` (m; HDL-32E on the mast) and the shared detector settings."""
+    the rover-frame origin ``sensor_height_m`` (m; HDL-32E on a 1.8 m mast, the simulator's default mount) and the shared detector settings."""
 
     noise_m: float = 0.05
-    sensor_height_m: float = 1.0
+    sensor_height_m: float = 1.8
     cloud: CloudDetectorConfig = field(default_factory=CloudDetectorConfig)
 
 

@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 from catalog.atomic import write_text_atomic
 from onboard import CraterMap
-from onboard.detect import CatalogPrior, CraterDetections, detect_lidar, detect_stereo
+from onboard.detect import CatalogPrior, CraterDetections, LidarDetectorConfig, detect_lidar, detect_stereo
 from onboard.geometry import Pose, map_to_rover
 from sim.craters import Morphology, ProfileBank, stamp_crater
 from sim.rover import LidarConfig, StereoConfig, lidar_scan, stereo_pair
@@ -37,6 +37,8 @@ log = logging.getLogger("pipelines.bench.onboard")
 
 OUT_JSON = Path("build/bench/onboard_kpp.json")
 TARGET_ID = 999_999     # crater_id of the stamped target crater in the truth table
+# the simulated lidar sits where the detector expects it: on the mast (the sim's own default is 1.0 m)
+LIDAR = LidarConfig(mount_height_m=LidarDetectorConfig().sensor_height_m)
 
 
 @dataclass(frozen=True)
@@ -45,7 +47,8 @@ class KppConfig:
 
     target_degradation: degradation of the stamped crater (0 fresh .. 1 flat; 0.3 gives depth/D = 0.155).
     approach_deg: azimuths (map frame, CCW from +x) from which the rover looks at the crater.
-    seeds: terrain seeds per sensor (held out: tuning used seeds 0-11 and 1000).
+    seeds: terrain seeds per sensor (held out: tuning used seeds 0-11, 1000 and 2000-2001, the last two also in
+        the first report); 3 lidar / 2 stereo seeds x 4 azimuths = 12 / 8 views per cell.
     patch_m / res_m: side and pixel of the synthetic patch around the crater.
     match_frac / match_min_m: a detection matches a crater when its centre is within max(match_min_m,
         match_frac * D) and its diameter within 50 %.
@@ -59,7 +62,8 @@ class KppConfig:
     near_rim_ranges_m: tuple[float, ...] = (5.0, 10.0, 15.0, 20.0, 25.0)
     target_degradation: float = 0.3
     approach_deg: tuple[float, ...] = (0.0, 90.0, 180.0, 270.0)
-    seeds: dict[str, tuple[int, ...]] = field(default_factory=lambda: {"lidar": (2000, 2001), "stereo": (2000,)})
+    seeds: dict[str, tuple[int, ...]] = field(default_factory=lambda: {"lidar": (3000, 3001, 3002),
+                                                                       "stereo": (3000, 3001)})
     patch_m: float = 150.0
     res_m: float = 0.2
     match_frac: float = 0.25
@@ -116,7 +120,7 @@ def _detect(sensor: str, terrain: Terrain, pose: Pose, seed: int, config: KppCon
     Returns {mode: (detections, CPU seconds of the detection in this process, i.e. the cost on one core)}.
     """
     if sensor == "lidar":
-        pts = lidar_scan(terrain, pose, LidarConfig(), seed=seed)
+        pts = lidar_scan(terrain, pose, LIDAR, seed=seed)
         run = lambda prior: detect_lidar(pts, prior=prior)  # noqa: E731
     else:
         left, right, calib = stereo_pair(terrain, pose, StereoConfig(), config.sun_azimuth_deg,

@@ -5,7 +5,7 @@ import time
 
 import numpy as np
 import pytest
-from test_detect_synthetic import lidar_scan
+from test_detect_synthetic import SENSOR_HEIGHT_M, lidar_scan
 
 from onboard.detect import CloudDetectorConfig, CraterDetections, LidarDetectorConfig, detect_lidar
 
@@ -22,6 +22,10 @@ def _match(dets: CraterDetections, cx: float, cy: float, diameter: float) -> int
     d = np.hypot(dets.x_forward_m - cx, dets.y_left_m - cy)
     i = int(np.argmin(d)) if len(dets) else -1
     return i if i >= 0 and d[i] < 0.5 * diameter else None
+
+
+def test_synthetic_scans_use_the_detector_mount_height():
+    assert LidarDetectorConfig().sensor_height_m == SENSOR_HEIGHT_M
 
 
 def test_finds_every_crater_with_accurate_centre_and_diameter(scan):

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-SENSOR_HEIGHT_M = 1.0
+SENSOR_HEIGHT_M = 1.8     # LidarDetectorConfig().sensor_height_m (checked in test_detect_lidar)
 ELEVATIONS_DEG = np.linspace(-30.67, 10.67, 32)
 
 
@@ -26,7 +26,7 @@ def terrain_height(x: np.ndarray, y: np.ndarray, craters=(), boulders=()) -> np.
 
 def lidar_scan(craters=(), boulders=(), az_step_deg: float = 0.5, max_range_m: float = 45.0,
                noise_m: float = 0.02, seed: int = 0) -> np.ndarray:
-    """(N, 3) rover-frame returns of a levelled HDL-32E-like lidar 1.0 m above the origin (the detector default)."""
+    """(N, 3) rover-frame returns of a levelled HDL-32E-like lidar at the detector's default mount height."""
     rng = np.random.default_rng(seed)
     el, az = np.meshgrid(np.deg2rad(ELEVATIONS_DEG[ELEVATIONS_DEG < 0]),
                          np.deg2rad(np.arange(0.0, 360.0, az_step_deg)), indexing="ij")

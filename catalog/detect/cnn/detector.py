@@ -37,8 +37,8 @@ class InferenceConfig:
     nms_iou: circle-IoU above which the lower-confidence detection is suppressed (0.4).
     flip_tta: average the network output over the four horizontal/vertical flips of the input (True;
         +2-3 F1 points on the NAC validation tiles for 4x the network time).
-    tile_px, margin_px: tiled inference on each level: core tile side and context margin, level pixels
-        (1024, 96; multiples of 16).
+    tile_px, margin_px: tiled inference on each level: core tile side and context margin (>= the 139 px
+        receptive field / 2), level pixels (1024, 96).
     """
 
     levels: int = 4

@@ -14,6 +14,8 @@ import pandas as pd
 
 from catalog.detect.cnn.sources import Source
 
+DEFAULT_NAC_DIR = Path(__file__).resolve().parents[4] / "shared" / "data" / "lro_nac_ce4" / "train"
+
 # Held out from training, used for validation metrics and confidence calibration (chosen by name:
 # one tile from each of the two labelling styles of the dataset).
 VALIDATION_TILES: tuple[str, ...] = ("M1229577647_mosaic_train_small", "M180000082_mosaic_train_small")

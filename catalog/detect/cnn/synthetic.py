@@ -20,6 +20,8 @@ from catalog.detect.cnn.sources import Source
 
 log = logging.getLogger(__name__)
 
+DEFAULT_CACHE = Path(__file__).resolve().parents[3] / "build" / "cnn_data"
+
 
 @dataclass(frozen=True)
 class SynthConfig:

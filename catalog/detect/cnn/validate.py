@@ -21,9 +21,9 @@ import pandas as pd
 
 from catalog.atomic import write_text_atomic
 from catalog.detect.cnn.detector import COLUMNS, CnnDetector
-from catalog.detect.cnn.nac import VALIDATION_TILES, load_nac_sources
+from catalog.detect.cnn.nac import DEFAULT_NAC_DIR, VALIDATION_TILES, load_nac_sources
 from catalog.detect.cnn.sources import Source
-from catalog.detect.cnn.synthetic import load_synthetic
+from catalog.detect.cnn.synthetic import DEFAULT_CACHE, load_synthetic
 from catalog.detect.matching import match_detections
 
 log = logging.getLogger(__name__)
@@ -120,16 +120,15 @@ def _table(title: str, result: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Command line entry point (see the module docstring)."""
     from catalog.detect.cnn import DEFAULT_WEIGHTS
-    from catalog.detect.train import REPO_ROOT
 
     parser = argparse.ArgumentParser(prog="python -m catalog.detect.cnn.validate", description=__doc__.splitlines()[0])
     parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS)
-    parser.add_argument("--nac-dir", type=Path, default=REPO_ROOT.parent / "shared/data/lro_nac_ce4/train")
+    parser.add_argument("--nac-dir", type=Path, default=DEFAULT_NAC_DIR)
     parser.add_argument("--sim-seeds", type=int, nargs=2, default=(1000, 1012), metavar=("FIRST", "STOP"),
                         help="held-out synthetic seeds [FIRST, STOP) (1000 1012; training uses 0..63)")
-    parser.add_argument("--cache", type=Path, default=REPO_ROOT / "build/cnn_data")
+    parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--out", type=Path, default=REPO_ROOT / "build/bench/detect_cnn.json")
+    parser.add_argument("--out", type=Path, default=Path("build/bench/detect_cnn.json"))
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     try:

@@ -1,0 +1,84 @@
+"""``python -m pipelines.bench.onboard_traverses``: the seed paper's closed-loop traverses on a built site.
+
+Each drive is simulated over the site ``build/NAME/site`` and replayed through the onboard ``Localizer`` for every
+sensor and localizer against the catalog the ground pipeline built from the orbital image (``build/NAME/catalog``;
+never the simulator's truth), with ``pipelines.traverse.run_traverse``:
+
+- ``rumker``: 50 x 1 m along a straight course past 4-5 catalog craters of 5-20 m (as the paper's Rumker set);
+- ``apollo``: 20 x 1 m past 2 craters (the paper's Apollo-like set);
+- ``rsim``: 10 m steps along the diagonal of a 320 m map, +-5 deg heading per step, crossing a catalog tile corner
+  (so the localizer swaps tiles).
+
+Routes were chosen from the built catalog (craters the rover knows), drive seeds 3100+ were never used in tuning.
+Writes ``build/bench/onboard_traverses.json`` and, per drive, the traverse outputs (``summary.json``, PNGs)
+under ``build/NAME/traverse_bench/<drive>/``.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from catalog.atomic import write_text_atomic
+from pipelines.demo import format_traverse_table
+from pipelines.traverse import BUILD_ROOT, TraverseRunConfig, run_traverse
+
+log = logging.getLogger("pipelines.bench.onboard_traverses")
+
+OUT_JSON = Path("build/bench/onboard_traverses.json")
+
+# Routes on the demo site (600 m, seed 7), picked from its built catalog; (x_m, y_m, heading_deg) map frame.
+DRIVES: dict[str, TraverseRunConfig] = {
+    "rumker": TraverseRunConfig(steps=50, step_m=1.0, turn_sigma_deg=1.0, course_deg=0.0,
+                                start=(-50.0, -120.0, 0.0), seed=3101),
+    "apollo": TraverseRunConfig(steps=20, step_m=1.0, turn_sigma_deg=1.0, course_deg=0.0,
+                                start=(100.0, 120.0, 0.0), seed=3102),
+    "rsim": TraverseRunConfig(steps=32, step_m=10.0, turn_sigma_deg=5.0, course_deg=45.0,
+                              start=(-113.0, -113.0, 45.0), seed=3103),
+}
+
+
+def run_drives(site: str, names: list[str], build_root: Path, sensors: tuple[str, ...]) -> dict[str, Any]:
+    """Run the named drives of ``DRIVES`` on ``site``; returns {drive: traverse summary + wall seconds}."""
+    out: dict[str, Any] = {}
+    for name in names:
+        config = dataclasses.replace(DRIVES[name], sensors=sensors)
+        t0 = time.perf_counter()
+        summary = run_traverse(site, config, build_root, out_dir=build_root / site / "traverse_bench" / name)
+        out[name] = {**summary, "wall_s": time.perf_counter() - t0}
+        print(f"\n{name}: {config.steps} x {config.step_m:g} m\n{format_traverse_table(summary)}", flush=True)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI entry: run the drives, print one table per drive, write the JSON."""
+    parser = argparse.ArgumentParser(prog="python -m pipelines.bench.onboard_traverses",
+                                     description=__doc__.splitlines()[0])
+    parser.add_argument("--site", default="demo", help="built site under --build-root (default: demo)")
+    parser.add_argument("--drives", default=",".join(DRIVES), help=f"comma list of {','.join(DRIVES)}")
+    parser.add_argument("--sensors", default="lidar,stereo", help="comma list of lidar,stereo")
+    parser.add_argument("--build-root", type=Path, default=BUILD_ROOT)
+    parser.add_argument("--out", type=Path, default=OUT_JSON)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    names = [d for d in args.drives.split(",") if d]
+    if not names or set(names) - set(DRIVES):
+        print(f"--drives: expected a comma list of {','.join(DRIVES)}, got {args.drives!r}", file=sys.stderr)
+        return 2
+    try:
+        result = run_drives(args.site, names, args.build_root, tuple(s for s in args.sensors.split(",") if s))
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    write_text_atomic(args.out, json.dumps(result, indent=2))
+    print(f"\nwrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
