@@ -76,14 +76,12 @@ class SurfaceConfig:
 
     res_m: output DEM spacing (m).
     correction_sigma_m: Gaussian smoothing of the point-minus-DTM correction field (m).
-    coarse_sigma_m: smoothing of the fallback correction used where points are too sparse for the fine one.
     min_points_per_cell: correction cells (of correction_sigma_m) need this many points to count.
     max_point_rms_px: only tie points reprojecting this well after adjustment correct the DTM.
     """
 
     res_m: float = 0.5
     correction_sigma_m: float = 2.0
-    coarse_sigma_m: float = 8.0
     min_points_per_cell: int = 2
     max_point_rms_px: float = 1.0
 

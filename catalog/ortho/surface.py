@@ -69,22 +69,13 @@ def refine_dem(dtm: GeoRaster, points: np.ndarray, grid: Grid, cfg: SurfaceConfi
     count = np.zeros(grid.shape)
     np.add.at(total, (row[inside], col[inside]), r[ok][inside])
     np.add.at(count, (row[inside], col[inside]), 1.0)
-    corr, support = _smoothed_correction(total, count, cfg.correction_sigma_m / grid.res_m, cfg.min_points_per_cell)
-    coarse, coarse_support = _smoothed_correction(total, count, cfg.coarse_sigma_m / grid.res_m,
-                                                  cfg.min_points_per_cell)
-    # fine correction where the points are dense, the coarse one (sparser points, high frames) elsewhere
-    corr = support * corr + (1.0 - support) * coarse_support * coarse
-    support = np.maximum(support, coarse_support)
-    log.info("refined DEM: %d SfM points used, correction median %.2f m, %.0f%% of cells supported",
-             int(inside.sum()), med, 100 * float((support > 0).mean()))
-    return (base + corr).astype(np.float32), support.astype(np.float32)
-
-
-def _smoothed_correction(total: np.ndarray, count: np.ndarray, sigma_px: float,
-                         min_points: int) -> tuple[np.ndarray, np.ndarray]:
-    """Normalised Gaussian convolution of binned corrections: (mean correction, support 0..1)."""
+    sigma_px = cfg.correction_sigma_m / grid.res_m
     total = gaussian_filter(total, sigma_px)
     count = gaussian_filter(count, sigma_px)
     # support: expected points inside one correction cell, relative to the required minimum
-    support = np.clip(count * (2 * np.pi * sigma_px ** 2) / min_points - 1.0, 0.0, 1.0)
-    return np.where(count > 0, total / np.maximum(count, 1e-12), 0.0), support
+    cell = count * (2 * np.pi * sigma_px ** 2)
+    support = np.clip(cell / cfg.min_points_per_cell - 1.0, 0.0, 1.0)
+    corr = np.where(count > 0, total / np.maximum(count, 1e-12), 0.0)
+    log.info("refined DEM: %d SfM points used, correction median %.2f m, %.0f%% of cells supported",
+             int(inside.sum()), med, 100 * float((support > 0).mean()))
+    return (base + support * corr).astype(np.float32), support.astype(np.float32)
