@@ -55,3 +55,14 @@ def test_missing_catalog_is_a_clear_error(tmp_path):
         run_traverse("absent", TraverseRunConfig(steps=1), build_root=tmp_path)
     with pytest.raises(ValueError, match="sensors"):
         TraverseRunConfig(sensors=("radar",))
+
+
+def test_straight_course_from_a_given_start_into_out_dir(build_root, tmp_path):
+    cfg = TraverseRunConfig(steps=2, step_m=1.5, turn_sigma_deg=0.0, course_deg=90.0, start=(-10.0, -5.0, 90.0),
+                            sensors=("lidar",), localizers=("pf",))
+    summary = run_traverse("tiny", cfg, build_root=build_root, out_dir=tmp_path / "drive")
+    poses = pd.read_parquet(tmp_path / "drive" / "sim" / "poses.parquet")
+    assert poses.x_m.to_numpy() == pytest.approx([-10.0] * 3)
+    assert poses.y_m.to_numpy() == pytest.approx([-5.0, -3.5, -2.0])
+    assert summary["lidar"]["pf"]["distance_m"] == pytest.approx(3.0)
+    assert (tmp_path / "drive" / "summary.json").is_file()
