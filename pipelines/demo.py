@@ -14,6 +14,7 @@ import logging
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 log = logging.getLogger("pipelines.demo")
@@ -48,7 +49,9 @@ def main(argv: list[str] | None = None) -> int:
     """Run the demo on ``--site`` (default ``demo``); returns a process exit code."""
     parser = argparse.ArgumentParser(prog="python -m pipelines.demo", description=__doc__.splitlines()[0])
     parser.add_argument("--site", default="demo", help="site config name under pipelines/sites/ (default: demo)")
+    parser.add_argument("--build-root", default="build", help="where site outputs go (default: build)")
     args = parser.parse_args(argv)
+    build_root = Path(args.build_root)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
                         datefmt="%H:%M:%S")
 
@@ -57,18 +60,22 @@ def main(argv: list[str] | None = None) -> int:
     from pipelines.traverse import run_traverse
 
     t_start = time.perf_counter()
-    catalog_summary, t_map = _timed("crater catalog (make map)", lambda: build_site_catalog(args.site))
-    qa_path, t_qa = _timed("QA report (make qa)", lambda: build_qa_report(args.site))
-    traverse_summary, t_trav = _timed("closed-loop traverse (make traverse)", lambda: run_traverse(args.site))
+    catalog_summary, t_map = _timed("crater catalog (make map)",
+                                    lambda: build_site_catalog(args.site, build_root=build_root))
+    qa_path, t_qa = _timed("QA report (make qa)", lambda: build_qa_report(args.site, build_root=build_root))
+    traverse_summary, t_trav = _timed("closed-loop traverse (make traverse)",
+                                      lambda: run_traverse(args.site, build_root=build_root))
     total = time.perf_counter() - t_start
 
     print()
     print(f"LunarNav demo on site '{args.site}'")
     print(f"  catalog: {catalog_summary.get('n_craters', '?')} craters in {catalog_summary.get('n_tiles', '?')} tiles"
           f" -> {catalog_summary.get('catalog_dir', '?')}  ({t_map:.0f} s)")
-    for key in ("precision", "recall", "f1"):
-        if key in catalog_summary:
-            print(f"  catalog {key} vs truth: {catalog_summary[key]:.3f}")
+    if "f1" in catalog_summary:
+        min_d = catalog_summary.get("min_diameter_m", float("nan"))
+        print(f"  catalog vs simulator truth (craters D >= {min_d:.1f} m, whole site): precision "
+              f"{catalog_summary['precision']:.3f}, recall {catalog_summary['recall']:.3f}, "
+              f"F1 {catalog_summary['f1']:.3f}")
     print(f"  QA report: {qa_path}  ({t_qa:.0f} s)")
     print(f"  traverse ({t_trav:.0f} s):")
     print(format_traverse_table(traverse_summary))

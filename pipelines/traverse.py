@@ -54,6 +54,8 @@ class TraverseRunConfig:
     start: (x_m, y_m, heading_deg) of the drive in the map frame; None = the simulator's default (near the centre).
     course_deg: when set, every step heads along this course (CCW from east) +- turn_sigma_deg, e.g. a straight
         drive past chosen craters; None = a random walk.
+    margin_m: the simulated rover turns back towards the centre this far inside the site edge (its sensors
+        should not look past the end of the simulated terrain and catalog).
     """
 
     steps: int = 30
@@ -66,6 +68,7 @@ class TraverseRunConfig:
     localizers: tuple[str, ...] = LOCALIZERS
     start: tuple[float, float, float] | None = None
     course_deg: float | None = None
+    margin_m: float = 10.0
 
     def __post_init__(self) -> None:
         if set(self.sensors) - set(SENSORS) or set(self.localizers) - set(LOCALIZERS):
@@ -81,7 +84,8 @@ def simulate_drive(site_dir: Path, out_dir: Path, config: TraverseRunConfig) -> 
 
     lidar = LidarConfig(mount_height_m=LidarDetectorConfig().sensor_height_m)   # the mast the detector expects
     sim_cfg = TraverseConfig(steps=config.steps, step_m=config.step_m, turn_sigma_deg=config.turn_sigma_deg,
-                             course_deg=config.course_deg, start=config.start, lidar=lidar)
+                             course_deg=config.course_deg, start=config.start, margin_m=config.margin_m,
+                             lidar=lidar)
     return write_traverse(site_dir, out_dir, sim_cfg, sensors=config.sensors, seed=config.seed)
 
 

@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import logging
 import sys
 
+from catalog.cli_runner import run_parsed
 from sim.descent import DescentConfig
 from sim.site import SiteConfig, make_site
 from sim.traverse import SENSORS, TraverseConfig, write_traverse
@@ -74,14 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; errors in the user's input print one line and exit 2."""
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(levelname)s %(name)s: %(message)s")
-    try:
-        return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    return run_parsed(build_parser().parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -1,11 +1,14 @@
 """Fusion of detections from several detectors: circle-IoU grouping, agreement confidence, provenance.
 
 Each input table has at least ``image_col_px, image_row_px, image_diameter_px, confidence`` in one
-pixel frame, plus any per-detector measurement columns. Detections of different detectors whose
-circles overlap (IoU >= ``iou``) are one crater: its geometry comes from the member with the
-smallest relative diameter sigma (``default_sigma_diameter`` where a detector gives none), its
-confidence is the noisy-OR of the detectors' best confidences (independent agreement raises it),
-and ``detector`` lists the agreeing detectors ("cnn+dem").
+pixel frame, plus any per-detector measurement columns. Every detector has already suppressed its own
+duplicates, so fusion never merges two detections of one detector: the tables are taken in
+:data:`LABEL_ORDER`, and each detection joins the existing crater it overlaps most (circle IoU >=
+``iou``) or starts a new one. A crater's geometry comes from the member of the first detector in
+``geometry_priority`` that found it (else from the member with the smallest relative diameter
+sigma), its confidence is the noisy-OR of the detectors' weighted best confidences
+(independent agreement raises it), and ``detector`` lists the agreeing detectors ("cnn+dem").
+Craters that one detector found alone must reach that detector's solo threshold.
 """
 from __future__ import annotations
 
@@ -14,7 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from catalog.detect.circles import nms_groups
+from scipy.spatial import cKDTree
+
+from catalog.detect.circles import circle_iou
 
 CIRCLE_COLUMNS = ["image_col_px", "image_row_px", "image_diameter_px"]
 #: columns that belong to the circle and come from the detector that gives it
@@ -25,12 +30,18 @@ LABEL_ORDER = ("cnn", "shadow", "dem")
 
 @dataclass(frozen=True)
 class FusionConfig:
-    """Fusion parameters.
+    """Fusion parameters (tuned on NAC training tiles and sim seeds 100-102; see docs/benchmarks/detect.md).
 
     iou: circle IoU above which detections are the same crater (0.3).
     default_sigma_diameter: relative diameter sigma of detections without one (the CNN), 0.08.
-    solo_min_confidence: when a CNN table is given, craters found by one classical detector alone
-        (no agreement) are kept only from this confidence (0.5; not tuned against CNN output yet).
+    geometry_priority: detectors whose circle is taken first when they are in a group, in order;
+        groups without any take the member with the smallest relative diameter sigma (("cnn",)).
+    shadow_weight / dem_weight: the classical confidences are multiplied by these before the
+        noisy-OR (the CNN's confidence is calibrated, theirs are not), (1.0, 1.0).
+    cnn_solo_min_confidence: CNN detections that no classical detector confirms are kept from this
+        calibrated confidence (0.35).
+    shadow_solo_min_confidence: when the CNN ran, image-classical detections it does not confirm are
+        kept only from this confidence (0.5).
     dem_solo_min_confidence: when an image detector ran too, craters found in the DEM alone are kept
         only from this confidence (0.5, tuned on sim seeds 1-3 with their NAC-DTM-like 1 m DTMs, whose
         correlated noise makes false pits).
@@ -38,8 +49,58 @@ class FusionConfig:
 
     iou: float = 0.3
     default_sigma_diameter: float = 0.08
-    solo_min_confidence: float = 0.5
+    geometry_priority: tuple[str, ...] = ("cnn",)
+    shadow_weight: float = 1.0
+    dem_weight: float = 1.0
+    cnn_solo_min_confidence: float = 0.35
+    shadow_solo_min_confidence: float = 0.5
     dem_solo_min_confidence: float = 0.5
+
+    def __post_init__(self) -> None:
+        unknown = set(self.geometry_priority) - set(LABEL_ORDER)
+        if unknown:
+            raise ValueError(f"geometry_priority: unknown detectors {sorted(unknown)}; expected some of {LABEL_ORDER}")
+
+
+def _assign_groups(circles: np.ndarray, codes: np.ndarray, iou_threshold: float) -> np.ndarray:
+    """Crater index of every detection: detector by detector (in ``codes`` order), each detection joins
+    the crater with the largest circle IoU with its first member, or starts a new crater."""
+    group = np.full(len(circles), -1)
+    leaders: list[int] = []
+    for code in np.unique(codes):
+        members = np.flatnonzero(codes == code)
+        if leaders:
+            lead = np.asarray(leaders)
+            tree = cKDTree(circles[lead, :2])
+            reach = (circles[members, 2] + circles[lead, 2].max()) / 2.0
+            for i, near in zip(members, tree.query_ball_point(circles[members, :2], reach)):
+                if near:
+                    iou = circle_iou(circles[i], circles[lead[near]])
+                    best = int(np.argmax(iou))
+                    if iou[best] >= iou_threshold:
+                        group[i] = group[lead[near[best]]]
+        new = members[group[members] < 0]
+        group[new] = np.arange(len(leaders), len(leaders) + len(new))
+        leaders.extend(new.tolist())
+    return group
+
+
+def _group_order(group: np.ndarray, codes: np.ndarray, sigma: np.ndarray, priority: tuple[str, ...]) -> np.ndarray:
+    """Members of ``group`` with the geometry donor first: priority detector, then smallest sigma."""
+    rank = np.array([priority.index(LABEL_ORDER[c]) if LABEL_ORDER[c] in priority else len(priority)
+                     for c in codes[group]])
+    return group[np.lexsort((sigma[group], rank))]
+
+
+def _solo_floor(labels: pd.Series, ran: set[str], config: FusionConfig) -> np.ndarray:
+    """Minimum fused confidence per crater: the solo threshold of the one detector that found it."""
+    floor = np.zeros(len(labels))
+    if "cnn" in ran:
+        floor[(labels == "cnn").to_numpy()] = config.cnn_solo_min_confidence
+        floor[(labels == "shadow").to_numpy()] = config.shadow_solo_min_confidence
+    if ran & {"cnn", "shadow"}:
+        floor[(labels == "dem").to_numpy()] = config.dem_solo_min_confidence
+    return floor
 
 
 def fuse(tables: dict[str, pd.DataFrame], config: FusionConfig = FusionConfig()) -> pd.DataFrame:
@@ -56,31 +117,30 @@ def fuse(tables: dict[str, pd.DataFrame], config: FusionConfig = FusionConfig())
         columns = sorted({c for t in tables.values() for c in t.columns} | {"detector"})
         return pd.DataFrame(columns=columns)
     all_det = pd.concat(frames, ignore_index=True)
-    names = all_det["detector"].to_numpy()
-    confidence = np.clip(all_det["confidence"].to_numpy(float), 0.0, 1.0)
-    groups = nms_groups(all_det[CIRCLE_COLUMNS].to_numpy(float), confidence, config.iou)
+    label_index = {n: i for i, n in enumerate(LABEL_ORDER)}
+    codes = np.array([label_index[n] for n in all_det["detector"]])
+    weights = np.array([1.0, config.shadow_weight, config.dem_weight])
+    confidence = np.clip(all_det["confidence"].to_numpy(float), 0.0, 1.0) * weights[codes]
+    crater = _assign_groups(all_det[CIRCLE_COLUMNS].to_numpy(float), codes, config.iou)
+    order = np.argsort(crater, kind="stable")
+    groups = np.split(order, np.flatnonzero(np.diff(crater[order])) + 1)
     diameter = all_det["image_diameter_px"].to_numpy(float)
     sigma = all_det.get("sigma_diameter_px", pd.Series(np.nan, index=all_det.index)).to_numpy(float) / diameter
     sigma = np.where(np.isfinite(sigma), sigma, config.default_sigma_diameter)
-    # each group's geometry comes from its most precise member (first in the group on ties)
-    groups = [g[np.argsort(sigma[g], kind="stable")] for g in groups]
+    groups = [_group_order(g, codes, sigma, config.geometry_priority) for g in groups]
     geometry = [c for c in GEOMETRY_COLUMNS if c in all_det.columns]
     extra = [c for c in all_det.columns if c not in geometry + ["confidence", "detector"]]
     first = np.array([g[0] for g in groups], dtype=int)
     out = all_det.iloc[first][geometry].reset_index(drop=True)
-    label_index = {n: i for i, n in enumerate(LABEL_ORDER)}
-    codes = np.array([label_index[n] for n in names])
     fused_conf = np.empty(len(groups))
     labels = []
     extra_values = {c: all_det[c].to_numpy(float) for c in extra}
     extra_out = {c: np.full(len(groups), np.nan) for c in extra}
     for gi, group in enumerate(groups):
-        best = np.zeros(len(LABEL_ORDER))  # best confidence per detector (0 when absent)
+        best = np.zeros(len(LABEL_ORDER))  # best weighted confidence per detector (0 when absent)
         np.maximum.at(best, codes[group], confidence[group])
-        present = np.zeros(len(LABEL_ORDER), bool)
-        present[codes[group]] = True
         fused_conf[gi] = 1.0 - np.prod(1.0 - best)
-        labels.append("+".join(LABEL_ORDER[i] for i in np.flatnonzero(present)))
+        labels.append("+".join(LABEL_ORDER[i] for i in np.unique(codes[group])))
         for c, values in extra_values.items():
             finite = values[group][np.isfinite(values[group])]
             if finite.size:
@@ -90,10 +150,4 @@ def fuse(tables: dict[str, pd.DataFrame], config: FusionConfig = FusionConfig())
     for c in extra:
         out[c] = extra_out[c]
     ran = {name for name, t in tables.items() if len(t)}
-    floor = np.zeros(len(out))
-    if "cnn" in ran:
-        floor[out["detector"].isin(["shadow", "dem"]).to_numpy()] = config.solo_min_confidence
-    if ran & {"cnn", "shadow"}:
-        dem_only = (out["detector"] == "dem").to_numpy()
-        floor[dem_only] = np.maximum(floor[dem_only], config.dem_solo_min_confidence)
-    return out[out["confidence"].to_numpy() >= floor].reset_index(drop=True)
+    return out[out["confidence"].to_numpy() >= _solo_floor(out["detector"], ran, config)].reset_index(drop=True)

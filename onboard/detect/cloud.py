@@ -37,6 +37,10 @@ class CloudDetectorConfig:
     far_wall_shift: fallback starting centre, shifted towards the sensor by this fraction of the radius guess
         (only the far wall of a crater is visible from outside it).
     nms_factor: of two detections whose centres are closer than nms_factor * the larger radius, the weaker goes.
+    far_score_start_m / far_score_slope: blind-search finds whose centre lies farther than far_score_start_m from
+        the sensor need min_score * (1 + far_score_slope * excess metres): sparse far rings make shallow noise
+        look like a crater (this removes ~2/3 of the lidar false alarms for ~15 % of the far true finds).
+        Prior-guided fits keep the plain min_score, since the catalog already vouches for them.
     """
 
     min_diameter_m: float = 3.0
@@ -50,6 +54,8 @@ class CloudDetectorConfig:
     thin_cell_m: float = 0.15
     far_wall_shift: float = 0.6
     nms_factor: float = 0.7
+    far_score_start_m: float = 10.0
+    far_score_slope: float = 0.1
     ground: GroundConfig = field(default_factory=GroundConfig)
     depression: DepressionConfig = field(default_factory=DepressionConfig)
     free_space: FreeSpaceConfig = field(default_factory=FreeSpaceConfig)
@@ -76,6 +82,12 @@ def plausible(fit: RimFit, config: CloudDetectorConfig, sensor_xy: tuple[float, 
                 and config.depth_ratio[0] <= ratio <= config.depth_ratio[1]
                 and fit.n_inside >= config.min_inside and fit.score >= config.min_score
                 and rng <= config.max_range_m)
+
+
+def blind_score_ok(fit: RimFit, config: CloudDetectorConfig, sensor_xy: tuple[float, float]) -> bool:
+    """Whether a blind-search fit clears the range-dependent score threshold (see ``CloudDetectorConfig``)."""
+    excess = max(0.0, float(np.hypot(fit.cx - sensor_xy[0], fit.cy - sensor_xy[1])) - config.far_score_start_m)
+    return fit.score >= config.min_score * (1.0 + config.far_score_slope * excess)
 
 
 def fits_to_detections(fits: list[RimFit], config: CloudDetectorConfig,
@@ -162,7 +174,8 @@ def search_craters(cloud: PreparedCloud, config: CloudDetectorConfig, sensor_xy:
         for init in inits:          # the far-wall start is tried only when the blob-centred one fails
             fit = fit_crater(cloud.x, cloud.y, cloud.dz, cloud.sigma, cloud.bound, init, bounds, config.rim, cloud.tree)
             if fit is not None and plausible(fit, config, sensor_xy):
-                fits.append(fit)
+                if blind_score_ok(fit, config, sensor_xy):
+                    fits.append(fit)
                 break
     accepted = suppress_overlaps(fits, config.nms_factor, keep=exclude)
     log.debug("blind search: %d candidates fitted, %d accepted", len(fits), len(accepted))

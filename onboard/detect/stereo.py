@@ -71,7 +71,7 @@ class StereoDetectorConfig:
     noise_floor_m: height noise added to the triangulation error (terrain texture, model error), m.
     point_stride: keep every ``point_stride``-th pixel in both directions when making the cloud.
     cloud: point-cloud detector settings; the ground window is wider than for lidar because stereo sees
-        little of the plain around a large crater.
+        little of the plain around a large crater, and the far-range score penalty (a lidar ring effect) is off.
     """
 
     downsample: int = 2
@@ -82,7 +82,7 @@ class StereoDetectorConfig:
     noise_floor_m: float = 0.03
     point_stride: int = 2
     cloud: CloudDetectorConfig = field(default_factory=lambda: CloudDetectorConfig(
-        max_range_m=30.0, ground=GroundConfig(window_sigma_m=4.0)))
+        max_range_m=30.0, far_score_slope=0.0, ground=GroundConfig(window_sigma_m=4.0)))
 
 
 def check_image(img: np.ndarray, name: str) -> np.ndarray:

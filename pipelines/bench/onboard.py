@@ -6,8 +6,9 @@ boulders around it) and the rover is placed facing it from several approach azim
 the simulated scan or stereo pair; the table gives the detection probability Pd, the 3-sigma (99.7th percentile)
 centre and diameter errors of the detections, and the false alarms per scan (detections matching no crater of the
 truth table). Each view is also run in prior-guided mode (truth catalog, pose belief ~1 m / 1 deg off), the paper's key
-finding. The paper's three stereo failure cases are measured separately. Seeds 2000+ were never used for
-tuning. Writes ``build/bench/onboard_kpp.json``.
+finding. The paper's three stereo failure cases are measured separately. Seeds 3000+ were never used for
+tuning. The simulated lidar is mounted at the detector's mast height (1.8 m). ``--quick`` runs one seed and two
+azimuths (a smoke run). Writes ``build/bench/onboard_kpp.json``.
 """
 from __future__ import annotations
 

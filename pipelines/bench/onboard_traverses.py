@@ -6,8 +6,11 @@ never the simulator's truth), with ``pipelines.traverse.run_traverse``:
 
 - ``rumker``: 50 x 1 m along a straight course past 4-5 catalog craters of 5-20 m (as the paper's Rumker set);
 - ``apollo``: 20 x 1 m past 2 craters (the paper's Apollo-like set);
-- ``rsim``: 10 m steps along the diagonal of a 320 m map, +-5 deg heading per step, crossing a catalog tile corner
-  (so the localizer swaps tiles).
+- ``rsim``: 10 m steps along the diagonal of a 320 m map, +-5 deg heading per step, crossing a catalog tile corner;
+- ``multi_tile``: a 2 km random walk (200 x 10 m, +-5 deg per step, turning back 50 m inside the site edge so the
+  lidar does not look past the end of the simulated terrain) that crosses
+  the four 500 m catalog tiles of the 600 m site again and again, so the localizer reloads its catalog window;
+  lidar only by default (the stereo replay would double the ~15 min it takes).
 
 Routes were chosen from the built catalog (craters the rover knows), drive seeds 3100+ were never used in tuning.
 Writes ``build/bench/onboard_traverses.json`` and, per drive, the traverse outputs (``summary.json``, PNGs)
@@ -40,14 +43,18 @@ DRIVES: dict[str, TraverseRunConfig] = {
                                 start=(100.0, 120.0, 0.0), seed=3102),
     "rsim": TraverseRunConfig(steps=32, step_m=10.0, turn_sigma_deg=5.0, course_deg=45.0,
                               start=(-113.0, -113.0, 45.0), seed=3103),
+    "multi_tile": TraverseRunConfig(steps=200, step_m=10.0, turn_sigma_deg=5.0, start=(-200.0, -200.0, 30.0),
+                                    margin_m=50.0, seed=3104, sensors=("lidar",)),
 }
 
 
-def run_drives(site: str, names: list[str], build_root: Path, sensors: tuple[str, ...]) -> dict[str, Any]:
-    """Run the named drives of ``DRIVES`` on ``site``; returns {drive: traverse summary + wall seconds}."""
+def run_drives(site: str, names: list[str], build_root: Path,
+               sensors: tuple[str, ...] | None = None) -> dict[str, Any]:
+    """Run the named drives of ``DRIVES`` on ``site`` (with ``sensors``, default each drive's own); returns
+    {drive: traverse summary + wall seconds}."""
     out: dict[str, Any] = {}
     for name in names:
-        config = dataclasses.replace(DRIVES[name], sensors=sensors)
+        config = DRIVES[name] if sensors is None else dataclasses.replace(DRIVES[name], sensors=sensors)
         t0 = time.perf_counter()
         summary = run_traverse(site, config, build_root, out_dir=build_root / site / "traverse_bench" / name)
         out[name] = {**summary, "wall_s": time.perf_counter() - t0}
@@ -61,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--site", default="demo", help="built site under --build-root (default: demo)")
     parser.add_argument("--drives", default=",".join(DRIVES), help=f"comma list of {','.join(DRIVES)}")
-    parser.add_argument("--sensors", default="lidar,stereo", help="comma list of lidar,stereo")
+    parser.add_argument("--sensors", default=None, help="comma list of lidar,stereo (default: each drive's own)")
     parser.add_argument("--build-root", type=Path, default=BUILD_ROOT)
     parser.add_argument("--out", type=Path, default=OUT_JSON)
     args = parser.parse_args(argv)
@@ -71,7 +78,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"--drives: expected a comma list of {','.join(DRIVES)}, got {args.drives!r}", file=sys.stderr)
         return 2
     try:
-        result = run_drives(args.site, names, args.build_root, tuple(s for s in args.sensors.split(",") if s))
+        sensors = None if args.sensors is None else tuple(s for s in args.sensors.split(",") if s)
+        result = run_drives(args.site, names, args.build_root, sensors)
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
