@@ -7,7 +7,7 @@ SITE    ?= demo
 export PYTHONHASHSEED := 0
 
 .PHONY: demo test test-all train eval-detect map qa traverse datasets \
-        bench-loc bench-sim bench-ortho bench-map bench-onboard bench clean
+        bench-loc bench-sim bench-ortho bench-map bench-onboard bench-traverses bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -55,7 +55,9 @@ bench-map: $(STAMP)
 	$(PY) -m pipelines.bench.map
 bench-onboard: $(STAMP)
 	$(PY) -m pipelines.bench.onboard
-bench: bench-loc bench-sim bench-ortho bench-map bench-onboard eval-detect
+bench-traverses: $(STAMP)  ## the paper's Rumker/Apollo/RSIM-like drives and a multi-tile drive (needs make map)
+	$(PY) -m pipelines.bench.onboard_traverses
+bench: bench-loc bench-sim bench-ortho bench-map bench-onboard bench-traverses eval-detect
 
 clean:
 	rm -rf build

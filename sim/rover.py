@@ -42,7 +42,7 @@ class LidarConfig:
     range_noise_m: float = 0.02        # 1-sigma range error
     min_range_m: float = 1.0           # returns closer than this (rover body) are dropped
     max_range_m: float = 100.0
-    mount_height_m: float = 1.0        # sensor origin above the ground under the rover
+    mount_height_m: float = 1.8        # sensor origin above the ground under the rover (mast-mounted, as in the paper)
     march_step_m: float | None = None  # ray-march step; default half a DEM pixel
 
     def __post_init__(self) -> None:

@@ -19,7 +19,7 @@ import numpy as np
 from catalog.atomic import write_text_atomic
 from catalog.detect.eval_sets import (Scene, eval_terrain_scenes, lola_scene, nac_scenes, nac_val_tiles,
                                       sim_scenes)
-from catalog.detect.pipeline import detect_craters, load_cnn
+from catalog.detect.pipeline import DetectConfig, detect_craters, load_cnn
 from catalog.detect.scoring import ScoredSet, score_scene, summarize
 
 LOG = logging.getLogger(__name__)
@@ -76,23 +76,34 @@ def evaluate_section(scenes: Iterable[Scene], method: str, name: str) -> dict:
     return summary
 
 
+#: speed variants: name -> (method, config); "fused" is the default of the CLI and the map pipeline
+SPEED_VARIANTS = {"fused": ("fused", DetectConfig()), "fused_no_flip": ("fused", DetectConfig(cnn_flip_tta=False)),
+                  "classical": ("classical", DetectConfig())}
+
+
 def measure_speed(size_px: int = 2000, repeats: int = 2) -> dict:
-    """Fused detection wall and CPU time on a sim image of ``size_px``^2 at 0.5 m/px (1 km^2 for 2000)."""
+    """Wall and CPU time of each :data:`SPEED_VARIANTS` entry on a sim image of ``size_px``^2 at 0.5 m/px
+    (1 km^2 for 2000); the top-level keys are the default "fused" variant's."""
     from sim.orbital import orbital_image
     from sim.terrain import TerrainConfig, make_terrain
     terrain = make_terrain(TerrainConfig(size_m=size_px * 0.5, res_m=0.5), seed=9999)
     image, _ = orbital_image(terrain, 0.5, 135.0, 70.0, seed=9999)
-    walls, cpus = [], []
-    for _ in range(repeats):
-        wall, cpu = time.perf_counter(), time.process_time()
-        detect_craters(image=image, resolution_m=0.5, sun_azimuth_deg=135.0, sun_incidence_deg=70.0, method="fused")
-        walls.append(time.perf_counter() - wall)
-        cpus.append(time.process_time() - cpu)
     mpx = image.size / 1e6
-    load = _load_average()
-    return {"image_px": list(image.shape), "wall_s_median": float(np.median(walls)),
-            "cpu_s_median": float(np.median(cpus)), "mpx_per_s": mpx / float(np.median(walls)),
-            "mpx_per_cpu_s": mpx / float(np.median(cpus)), "load_average_1min": load}
+    variants = {}
+    for name, (method, config) in SPEED_VARIANTS.items():
+        walls, cpus = [], []
+        for _ in range(repeats):
+            wall, cpu = time.perf_counter(), time.process_time()
+            detect_craters(image=image, resolution_m=0.5, sun_azimuth_deg=135.0, sun_incidence_deg=70.0,
+                           method=method, config=config)
+            walls.append(time.perf_counter() - wall)
+            cpus.append(time.process_time() - cpu)
+        variants[name] = {"wall_s_median": float(np.median(walls)), "cpu_s_median": float(np.median(cpus)),
+                          "mpx_per_s": mpx / float(np.median(walls)), "mpx_per_cpu_s": mpx / float(np.median(cpus))}
+        LOG.info("speed %s: %.2f s wall, %.2f s CPU", name, variants[name]["wall_s_median"],
+                 variants[name]["cpu_s_median"])
+    return {"image_px": list(image.shape), **variants["fused"], "variants": variants,
+            "load_average_1min": _load_average()}
 
 
 def _load_average() -> float | None:
@@ -165,6 +176,9 @@ def main(argv: list[str] | None = None) -> int:
         sp = report["speed"]
         print(f"== speed == {sp['image_px']} px fused: {sp['wall_s_median']:.2f} s wall ({sp['mpx_per_s']:.2f} Mpx/s), "
               f"{sp['cpu_s_median']:.2f} s CPU, load average {sp['load_average_1min']}")
+        for name, v in sp["variants"].items():
+            print(f"   {name:<14} {v['wall_s_median']:.2f} s wall ({v['mpx_per_s']:.2f} Mpx/s), "
+                  f"{v['cpu_s_median']:.2f} s CPU")
     report["targets"] = []
     print("== targets ==")
     for section, key, op, threshold in TARGETS:

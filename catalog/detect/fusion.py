@@ -6,17 +6,17 @@ duplicates, so fusion never merges two detections of one detector: the tables ar
 :data:`LABEL_ORDER`, and each detection joins the existing crater it overlaps most (circle IoU >=
 ``iou``) or starts a new one. A crater's geometry comes from the member of the first detector in
 ``geometry_priority`` that found it (else from the member with the smallest relative diameter
-sigma), its confidence is the noisy-OR of the detectors' weighted best confidences
+sigma), its confidence is the noisy-OR of the detectors' best confidences
 (independent agreement raises it), and ``detector`` lists the agreeing detectors ("cnn+dem").
 Craters that one detector found alone must reach that detector's solo threshold.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-
 from scipy.spatial import cKDTree
 
 from catalog.detect.circles import circle_iou
@@ -32,28 +32,28 @@ LABEL_ORDER = ("cnn", "shadow", "dem")
 class FusionConfig:
     """Fusion parameters (tuned on NAC training tiles and sim seeds 100-102; see docs/benchmarks/detect.md).
 
-    iou: circle IoU above which detections are the same crater (0.3).
+    iou: circle IoU above which detections of different detectors are the same crater (0.4).
     default_sigma_diameter: relative diameter sigma of detections without one (the CNN), 0.08.
     geometry_priority: detectors whose circle is taken first when they are in a group, in order;
-        groups without any take the member with the smallest relative diameter sigma (("cnn",)).
-    shadow_weight / dem_weight: the classical confidences are multiplied by these before the
-        noisy-OR (the CNN's confidence is calibrated, theirs are not), (1.0, 1.0).
+        groups without any take the member with the smallest relative diameter sigma (("cnn",): on
+        the tuning sets CNN circles matched better than the shadow detector's and than the rim fit
+        on sim's 1 m NAC-like DTMs, F1 0.625 against 0.603).
     cnn_solo_min_confidence: CNN detections that no classical detector confirms are kept from this
-        calibrated confidence (0.35).
+        calibrated confidence (0.35, the CNN's own validated cut); confirmed ones are kept from the
+        CNN candidate cut (``DetectConfig.cnn_candidate_confidence``).
     shadow_solo_min_confidence: when the CNN ran, image-classical detections it does not confirm are
-        kept only from this confidence (0.5).
+        kept only from this confidence (inf = never: on the tuning sets they lowered F1 at every
+        threshold tried, 0.4-0.8).
     dem_solo_min_confidence: when an image detector ran too, craters found in the DEM alone are kept
         only from this confidence (0.5, tuned on sim seeds 1-3 with their NAC-DTM-like 1 m DTMs, whose
         correlated noise makes false pits).
     """
 
-    iou: float = 0.3
+    iou: float = 0.4
     default_sigma_diameter: float = 0.08
     geometry_priority: tuple[str, ...] = ("cnn",)
-    shadow_weight: float = 1.0
-    dem_weight: float = 1.0
     cnn_solo_min_confidence: float = 0.35
-    shadow_solo_min_confidence: float = 0.5
+    shadow_solo_min_confidence: float = math.inf
     dem_solo_min_confidence: float = 0.5
 
     def __post_init__(self) -> None:
@@ -119,8 +119,7 @@ def fuse(tables: dict[str, pd.DataFrame], config: FusionConfig = FusionConfig())
     all_det = pd.concat(frames, ignore_index=True)
     label_index = {n: i for i, n in enumerate(LABEL_ORDER)}
     codes = np.array([label_index[n] for n in all_det["detector"]])
-    weights = np.array([1.0, config.shadow_weight, config.dem_weight])
-    confidence = np.clip(all_det["confidence"].to_numpy(float), 0.0, 1.0) * weights[codes]
+    confidence = np.clip(all_det["confidence"].to_numpy(float), 0.0, 1.0)
     crater = _assign_groups(all_det[CIRCLE_COLUMNS].to_numpy(float), codes, config.iou)
     order = np.argsort(crater, kind="stable")
     groups = np.split(order, np.flatnonzero(np.diff(crater[order])) + 1)
@@ -137,7 +136,7 @@ def fuse(tables: dict[str, pd.DataFrame], config: FusionConfig = FusionConfig())
     extra_values = {c: all_det[c].to_numpy(float) for c in extra}
     extra_out = {c: np.full(len(groups), np.nan) for c in extra}
     for gi, group in enumerate(groups):
-        best = np.zeros(len(LABEL_ORDER))  # best weighted confidence per detector (0 when absent)
+        best = np.zeros(len(LABEL_ORDER))  # best confidence per detector (0 when absent)
         np.maximum.at(best, codes[group], confidence[group])
         fused_conf[gi] = 1.0 - np.prod(1.0 - best)
         labels.append("+".join(LABEL_ORDER[i] for i in np.unique(codes[group])))

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import functools
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +40,11 @@ class DetectConfig:
     global_dem: DEM detector settings for global (360-degree) bin-averaged grids such as LOLA LDEM:
         rim offset 0.6 px and confidence >= 0.4, tuned on LDEM_4 0-90 E vs Head 2010 (90-180 E held out).
     cnn_weights: CNN weights file; None = ``catalog.detect.cnn.DEFAULT_WEIGHTS``.
+    cnn_flip_tta: accuracy-vs-speed switch of the CNN: average over the four image flips (True; on
+        the NAC validation tiles +2.5 F1 points for ~2x the CNN time, see docs/benchmarks/detect.md).
+    cnn_candidate_confidence: the CNN reports detections from this calibrated confidence (0.2); those
+        under ``fusion.cnn_solo_min_confidence`` survive only when a classical detector confirms them
+        (tuned on NAC training tiles and sim seeds 100-102).
     min_confidence: detections below this fused confidence are dropped (0.0: keep all).
     default_sigma_xy / default_sigma_diameter: sigmas, as fractions of the diameter, for detectors
         that give none (the CNN): 0.05 and 0.08 (assumed, of the order of the matching tolerance / 3).
@@ -55,6 +60,8 @@ class DetectConfig:
     fusion: FusionConfig = field(default_factory=FusionConfig)
     measure: MeasureConfig = field(default_factory=MeasureConfig)
     cnn_weights: Path | None = None
+    cnn_flip_tta: bool = True
+    cnn_candidate_confidence: float = 0.2
     min_confidence: float = 0.0
     default_sigma_xy: float = 0.05
     default_sigma_diameter: float = 0.08
@@ -86,6 +93,8 @@ def _run_cnn(image: np.ndarray, resolution_m: float, config: DetectConfig, requi
         if required:
             raise ValueError(f"method: 'cnn' is unavailable ({reason})")
         return None
+    detector.config = replace(detector.config, flip_tta=config.cnn_flip_tta,
+                              min_confidence=config.cnn_candidate_confidence)
     return detector.detect(image, resolution_m)
 
 

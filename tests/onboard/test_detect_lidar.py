@@ -8,8 +8,11 @@ import pytest
 from test_detect_synthetic import SENSOR_HEIGHT_M, lidar_scan
 
 from onboard.detect import CloudDetectorConfig, CraterDetections, LidarDetectorConfig, detect_lidar
+from onboard.detect.cloud import blind_score_ok
+from onboard.detect.rim_fit import RimFit
+from onboard.detect.stereo import StereoDetectorConfig
 
-# within ~10 m of a lidar 1 m above the ground: farther, its sparse rings see little of a crater's interior
+# within ~10 m of the lidar: farther, its sparse rings see little of a crater's interior
 CRATERS = [(9.0, 2.0, 6.0, 1.2), (5.0, -7.0, 5.0, 1.0), (-10.0, 8.0, 14.0, 2.8)]
 
 
@@ -90,3 +93,15 @@ def test_config_is_honoured(scan):
     dets = detect_lidar(scan, LidarDetectorConfig(cloud=CloudDetectorConfig(min_diameter_m=7.0)))
     assert np.all(dets.diameter_m >= 7.0)
     assert len(dets) == 1
+
+
+def test_far_blind_finds_need_a_higher_score():
+    config = CloudDetectorConfig()
+
+    def fit_at(x: float) -> RimFit:
+        return RimFit(cx=x, cy=0.0, radius=2.5, depth=0.8, z0=0.0, score=1.5 * config.min_score, sigma_xy=0.3,
+                      sigma_radius=0.3, n_inside=20, n_points=200, at_bound=False)
+    assert blind_score_ok(fit_at(8.0), config, (0.0, 0.0))
+    assert blind_score_ok(fit_at(14.0), config, (0.0, 0.0))        # 4 m past the start: needs 1.4 x min_score
+    assert not blind_score_ok(fit_at(18.0), config, (0.0, 0.0))    # 8 m past: needs 1.8 x min_score
+    assert blind_score_ok(fit_at(18.0), StereoDetectorConfig().cloud, (0.0, 0.0))   # off for stereo

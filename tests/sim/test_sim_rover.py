@@ -18,7 +18,9 @@ def test_lidar_on_flat_ground(flat_terrain):
     rng = np.hypot(pts[:, 0], pts[:, 1])
     elev = np.degrees(np.arctan2(pts[:, 2] - config.mount_height_m, rng))
     below = config.elevations_rad[config.elevations_rad < 0]
-    assert np.unique(np.round(elev, 1)).size == np.sum(np.degrees(below) < -np.degrees(np.arctan(1.0 / 50.0)))
+    half_size_m = 50.0  # beams reaching the ground inside the 100 m fixture
+    hits = np.degrees(below) < -np.degrees(np.arctan(config.mount_height_m / half_size_m))
+    assert np.unique(np.round(elev, 1)).size == np.sum(hits)
     # the lowest beam hits at h / tan(30.67 deg) all around
     assert rng.min() == pytest.approx(config.mount_height_m / np.tan(np.radians(30.67)), rel=1e-2)
 

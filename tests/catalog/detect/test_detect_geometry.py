@@ -9,7 +9,7 @@ from rasterio.transform import from_origin
 
 from catalog.crs import MOON_RADIUS_M, site_crs
 from catalog.detect.circles import circle_iou, nms_groups
-from catalog.detect.fusion import fuse
+from catalog.detect.fusion import FusionConfig, fuse
 from catalog.detect.grid import PixelGrid
 
 
@@ -58,7 +58,9 @@ def test_fusion_agreement_and_provenance():
     assert set(out.index) == {"cnn+dem", "cnn"}
     both = out.loc["cnn+dem"]
     assert both["confidence"] == pytest.approx(1 - 0.4 * 0.5)  # agreement raises it above either
-    assert both["image_col_px"] == 11.0 and both["depth_px"] == 3.0  # geometry from the rim-fitted DEM
+    assert both["image_col_px"] == 10.0 and both["depth_px"] == 3.0  # CNN circle, the DEM's measurement
+    by_sigma = fuse({"cnn": cnn, "dem": dem}, FusionConfig(geometry_priority=())).set_index("detector")
+    assert by_sigma.loc["cnn+dem", "image_col_px"] == 11.0  # without priority: the smaller sigma (DEM rim fit)
     assert np.isnan(out.loc["cnn", "depth_px"])
     with pytest.raises(ValueError, match="^tables"):
         fuse({"hough": cnn})
@@ -70,10 +72,24 @@ def test_fusion_drops_weak_unconfirmed_classical_detections_when_the_cnn_ran():
                         "confidence": [0.9]})
     shadow = pd.DataFrame({"image_col_px": [10.0, 200.0, 300.0], "image_row_px": [10.0, 200.0, 300.0],
                            "image_diameter_px": [20.0, 15.0, 15.0], "confidence": [0.2, 0.3, 0.7]})
-    out = fuse({"cnn": cnn, "shadow": shadow})
+    assert list(fuse({"cnn": cnn, "shadow": shadow})["detector"]) == ["cnn+shadow"]  # default: CNN must confirm
+    out = fuse({"cnn": cnn, "shadow": shadow}, FusionConfig(shadow_solo_min_confidence=0.5))
     assert sorted(out["detector"]) == ["cnn+shadow", "shadow"]
     assert out.loc[out["detector"] == "shadow", "confidence"].item() == 0.7
     assert len(fuse({"shadow": shadow})) == 3  # classical-only runs keep everything
     dem = shadow.assign(image_col_px=shadow["image_col_px"] + 500.0)  # DEM-only craters next to image ones
     out = fuse({"shadow": shadow, "dem": dem})
     assert (out["detector"] == "shadow").sum() == 3 and (out["detector"] == "dem").sum() == 1
+
+
+def test_fusion_never_merges_two_detections_of_one_detector_and_gates_weak_cnn_ones():
+    # two overlapping CNN craters (IoU ~0.5) and a shadow detection over the first: three inputs, two craters
+    cnn = pd.DataFrame({"image_col_px": [50.0, 54.0], "image_row_px": [50.0, 50.0],
+                        "image_diameter_px": [20.0, 20.0], "confidence": [0.9, 0.8]})
+    shadow = pd.DataFrame({"image_col_px": [51.0], "image_row_px": [50.0], "image_diameter_px": [22.0],
+                           "confidence": [0.6]})
+    out = fuse({"cnn": cnn, "shadow": shadow})
+    assert sorted(out["detector"]) == ["cnn", "cnn+shadow"]
+    assert out.loc[out["detector"] == "cnn+shadow", "image_col_px"].item() == 50.0  # CNN circle before shadow
+    weak = cnn.assign(confidence=[0.2, 0.2])  # under cnn_solo_min_confidence: kept only where confirmed
+    assert list(fuse({"cnn": weak, "shadow": shadow})["detector"]) == ["cnn+shadow"]
