@@ -11,20 +11,18 @@ global constellation search as the particle filter.
 """
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import minimize
 
 from onboard.crater_map import CraterMap
-from onboard.estimate import Estimate, check_detections, check_finite, check_prior
+from onboard.estimate import Estimate, check_finite, check_prior
 from onboard.geometry import Pose, wrap_angle
-from onboard.global_loc import GlobalConfig, GlobalLocalizer
+from onboard.global_loc import GlobalConfig, GlobalFix, GlobalLocalizer
 from onboard.likelihood_field import MeasurementConfig
 from onboard.motion import MotionNoise
-
-log = logging.getLogger(__name__)
+from onboard.search_handoff import GlobalSearchHandoff
 
 
 @dataclass(frozen=True)
@@ -103,7 +101,7 @@ class _MixtureCost:
         return self.hess
 
 
-class ParametricLocalizer:
+class ParametricLocalizer(GlobalSearchHandoff):
     """Gaussian-mixture matcher over (x_m, y_m, heading_rad); same interface as ``ParticleFilter``.
 
     ``prior``/``prior_sigma``: Gaussian prior (m, m, rad 1-sigma); ``odometry_noise``: 1-sigma odometry error as a
@@ -133,37 +131,17 @@ class ParametricLocalizer:
         """
         self.cmap = cmap
 
-    @property
-    def searching(self) -> bool:
-        """True while the global constellation search runs (no absolute fix yet)."""
-        return self._global is not None
+    # -- filter steps (predict/update/searching come from GlobalSearchHandoff) ----------------------------------
+    def _propagate(self, dx: float, dy: float, dheading: float) -> None:
+        """Propagate the Gaussian belief through the motion model (rover-frame increment)."""
+        self.mean, self.cov = self.motion.propagate(self.mean, self.cov, dx, dy, dheading)
 
-    def predict(self, dx: float, dy: float, dheading: float) -> None:
-        """Propagate by an odometry increment: ``dx`` forward, ``dy`` left (m, rover frame), ``dheading`` (rad)."""
-        check_finite("predict(dx, dy, dheading)", dx, dy, dheading)
-        if self._global is not None:
-            self._global.predict(dx, dy, dheading)
-        else:
-            self.mean, self.cov = self.motion.propagate(self.mean, self.cov, dx, dy, dheading)
+    def _start_from_fix(self, fix: GlobalFix) -> None:
+        """Take an accepted global fix as the Gaussian belief and leave the search."""
+        self.mean, self.cov, self._global = fix.start.copy(), fix.start_cov.copy(), None
 
-    def update(self, detections: np.ndarray) -> None:
-        """Fuse detections (k, 3|4): x_forward_m, y_left_m, diameter_m[, sigma_m]; k may be 0."""
-        self._update(check_detections(detections))
-
-    def _update(self, det: np.ndarray) -> None:
-        """``update`` for detections already checked (k, 4; NaN sigma = default)."""
-        if self._global is not None:
-            fix = self._global.update(det)
-            self._n_matched = 0
-            if fix is not None:
-                log.info("global fix accepted at (%.1f, %.1f)", fix.pose[0], fix.pose[1])
-                self.mean, self.cov, self._global = fix.start.copy(), fix.start_cov.copy(), None
-                for increment, past in fix.replay:
-                    if past is None:
-                        self.predict(*increment)
-                    else:
-                        self._update(past)
-            return
+    def _update_local(self, det: np.ndarray) -> None:
+        """Gaussian-mixture fit of checked detections (k, 4) around the current belief."""
         if not len(det):
             return
         cost = self._cost(det)

@@ -16,11 +16,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from onboard.crater_map import CraterMap
-from onboard.estimate import Estimate, check_detections, check_finite, check_prior
+from onboard.estimate import Estimate, check_finite, check_prior
 from onboard.geometry import Pose, wrap_angle
-from onboard.global_loc import GlobalConfig, GlobalLocalizer
+from onboard.global_loc import GlobalConfig, GlobalFix, GlobalLocalizer
 from onboard.likelihood_field import LikelihoodField, MeasurementConfig
 from onboard.motion import MotionNoise
+from onboard.search_handoff import GlobalSearchHandoff
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +50,7 @@ class PFConfig:
     global_search: GlobalConfig = field(default_factory=GlobalConfig)
 
 
-class ParticleFilter:
+class ParticleFilter(GlobalSearchHandoff):
     """Particle filter over (x_m, y_m, heading_rad) in the map frame.
 
     ``prior``/``prior_sigma``: Gaussian prior (m, m, rad 1-sigma); ``odometry_noise``: 1-sigma odometry error as a
@@ -107,38 +108,17 @@ class ParticleFilter:
         self.cmap = cmap
         self._field = None
 
-    # -- filter steps -----------------------------------------------------------------------------------------
-    @property
-    def searching(self) -> bool:
-        """True while the global constellation search runs (no absolute fix yet)."""
-        return self._global is not None
+    # -- filter steps (predict/update/searching come from GlobalSearchHandoff) ----------------------------------
+    def _propagate(self, dx: float, dy: float, dheading: float) -> None:
+        """Sample the motion model for every particle (rover-frame increment)."""
+        self.motion.sample(self.particles, dx, dy, dheading, self._rng)
 
-    def predict(self, dx: float, dy: float, dheading: float) -> None:
-        """Propagate by an odometry increment: ``dx`` forward, ``dy`` left (m, rover frame), ``dheading`` (rad)."""
-        check_finite("predict(dx, dy, dheading)", dx, dy, dheading)
-        if self._global is not None:
-            self._global.predict(dx, dy, dheading)
-        else:
-            self.motion.sample(self.particles, dx, dy, dheading, self._rng)
+    def _start_from_fix(self, fix: GlobalFix) -> None:
+        """Resample the particles around an accepted global fix."""
+        self._start(fix.start, fix.start_cov)
 
-    def update(self, detections: np.ndarray) -> None:
-        """Weight the particles by detections (k, 3|4): x_forward_m, y_left_m, diameter_m[, sigma_m]; k may be 0."""
-        self._update(check_detections(detections))
-
-    def _update(self, det: np.ndarray) -> None:
-        """``update`` for detections already checked (k, 4; NaN sigma = default)."""
-        if self._global is not None:
-            fix = self._global.update(det)
-            self._n_matched = 0
-            if fix is not None:
-                log.info("global fix accepted at (%.1f, %.1f)", fix.pose[0], fix.pose[1])
-                self._start(fix.start, fix.start_cov)
-                for increment, past in fix.replay:
-                    if past is None:
-                        self.predict(*increment)
-                    else:
-                        self._update(past)
-            return
+    def _update_local(self, det: np.ndarray) -> None:
+        """Weight the particles by checked detections (k, 4)."""
         if not len(det):
             return
         fld = self._field_for(det)
