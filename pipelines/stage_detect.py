@@ -47,6 +47,7 @@ class RasterTile:
 
     @property
     def tile_id(self) -> str:
+        """Stable id from the tile's top-left pixel (row, column) in the source raster."""
         return f"r{self.row0:06d}_c{self.col0:06d}"
 
     def read_window(self, height: int, width: int) -> Window:
@@ -194,6 +195,7 @@ class LazyCluster:
 
     @property
     def client(self):
+        """The Dask client, starting a local cluster (or connecting to the configured scheduler) on first use."""
         if self._client is None:
             from distributed import Client, LocalCluster
 

@@ -170,6 +170,7 @@ def print_table(res: dict, tgt: list[dict]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the localizer benchmark, print its table and write the JSON and PNGs; returns an exit code."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="smoke run: 3 scenarios, 2 runs, 60 m traverses")
     ap.add_argument("--out", type=Path, default=REPO / "build" / "bench" / "loc.json")
