@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from catalog.detect.rim import RimConfig, fit_rims
+from catalog.detect.shadow_length import ShadowLengthConfig
 
 #: shadows longer than this fraction of the diameter may be truncated by the far wall
 _MAX_SHADOW_FRACTION = 0.95
@@ -23,12 +24,14 @@ class MeasureConfig:
     min_valid_fraction: rays with a rim needed to trust a DTM depth (0.3).
     shadow_length_sigma_px: uncertainty of a measured shadow length, pixels (1.0).
     estimated_incidence_sigma_deg: incidence uncertainty when it was estimated from the image (10).
+    shadow_length: measurement of shadow lengths in the image for craters no shadow detector measured.
     """
 
     rim: RimConfig = field(default_factory=lambda: RimConfig(iterations=1, r_inner=0.75, r_outer=1.3))
     min_valid_fraction: float = 0.3
     shadow_length_sigma_px: float = 1.0
     estimated_incidence_sigma_deg: float = 10.0
+    shadow_length: ShadowLengthConfig = field(default_factory=ShadowLengthConfig)
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,7 @@ from catalog.detect.fusion import FusionConfig, fuse
 from catalog.detect.grid import MIN_X_SCALE, PixelGrid
 from catalog.detect.measure import MeasureConfig, dtm_depths, shadow_depths
 from catalog.detect.scale_space import pyramid
+from catalog.detect.shadow_length import measure_shadow_lengths
 
 LOG = logging.getLogger(__name__)
 
@@ -123,8 +124,20 @@ def _detect_dem(dem: np.ndarray, grid: PixelGrid, config: DetectConfig) -> pd.Da
     return found
 
 
-def _measure_depths(fused: pd.DataFrame, dem: np.ndarray | None, grid: PixelGrid, incidence: float | None,
-                    incidence_known: bool, config: DetectConfig) -> tuple[np.ndarray, np.ndarray]:
+def _shadow_lengths(fused: pd.DataFrame, image: np.ndarray | None, azimuth: float | None,
+                    config: DetectConfig) -> np.ndarray:
+    """Shadow lengths (pixels): the shadow detector's where it measured one, else measured in the image."""
+    length = fused.get("shadow_length_px", pd.Series(np.nan, index=fused.index)).to_numpy(float).copy()
+    todo = ~np.isfinite(length)
+    if image is not None and azimuth is not None and todo.any():
+        circles = fused.loc[todo, ["image_col_px", "image_row_px", "image_diameter_px"]].to_numpy(float)
+        length[todo] = measure_shadow_lengths(image, circles, azimuth, config.measure.shadow_length)
+    return length
+
+
+def _measure_depths(fused: pd.DataFrame, dem: np.ndarray | None, image: np.ndarray | None, grid: PixelGrid,
+                    azimuth: float | None, incidence: float | None, incidence_known: bool,
+                    config: DetectConfig) -> tuple[np.ndarray, np.ndarray]:
     """Depth and sigma (pixel units): from the DTM or from the shadow, whichever has the smaller sigma."""
     depth = np.full(len(fused), np.nan)
     sigma = np.full(len(fused), np.nan)
@@ -134,9 +147,9 @@ def _measure_depths(fused: pd.DataFrame, dem: np.ndarray | None, grid: PixelGrid
         circles = fused[["image_col_px", "image_row_px", "image_diameter_px"]].to_numpy(float)
         measured = dtm_depths(pyramid(filled, 12), circles, config.measure, x_scale=x_scale)
         depth, sigma = measured.depth_px, measured.sigma_px
-    if incidence is not None and "shadow_length_px" in fused.columns and len(fused):
+    if incidence is not None and len(fused):
         from_shadow = shadow_depths(fused["image_diameter_px"].to_numpy(float),
-                                    fused["shadow_length_px"].to_numpy(float), incidence, incidence_known,
+                                    _shadow_lengths(fused, image, azimuth, config), incidence, incidence_known,
                                     config.measure)
         use = np.isfinite(from_shadow.depth_px) & ~(sigma <= from_shadow.sigma_px)
         depth[use], sigma[use] = from_shadow.depth_px[use], from_shadow.sigma_px[use]
@@ -183,7 +196,7 @@ def detect_craters(image: np.ndarray | None = None, dem: np.ndarray | None = Non
     grid = PixelGrid.build(shape, resolution_m=resolution_m, transform=transform, crs=crs)
     with_lonlat = grid.crs is not None
     tables: dict[str, pd.DataFrame] = {}
-    incidence = sun_incidence_deg
+    azimuth, incidence = sun_azimuth_deg, sun_incidence_deg
     if image is not None:
         image = np.asarray(image)
         if method in ("fused", "cnn"):
@@ -193,7 +206,7 @@ def detect_craters(image: np.ndarray | None = None, dem: np.ndarray | None = Non
         if method in ("fused", "classical"):
             found = detect_image_craters(image, sun_azimuth_deg, sun_incidence_deg, config.image)
             tables["shadow"] = found.craters
-            incidence = found.sun_incidence_deg
+            azimuth, incidence = found.sun_azimuth_deg, found.sun_incidence_deg
     if dem is not None:
         if not np.isfinite(dem).any():
             raise ValueError("dem: no valid (finite) heights")
@@ -203,7 +216,8 @@ def detect_craters(image: np.ndarray | None = None, dem: np.ndarray | None = Non
     if len(fused) == 0:
         return _empty_output(with_lonlat)
     fused = fused[fused["confidence"] >= config.min_confidence].reset_index(drop=True)
-    depth_px, sigma_depth_px = _measure_depths(fused, dem, grid, incidence, sun_incidence_deg is not None, config)
+    depth_px, sigma_depth_px = _measure_depths(fused, dem, image, grid, azimuth, incidence,
+                                               sun_incidence_deg is not None, config)
     diameter_px = fused["image_diameter_px"].to_numpy(float)
     floor = config.min_sigma_px
     sigma_xy_px = fused.get("sigma_xy_px", pd.Series(np.nan, index=fused.index)).to_numpy(float)
