@@ -17,6 +17,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from pipelines.cli import configure_logging
+
 log = logging.getLogger("pipelines.demo")
 
 
@@ -30,21 +32,6 @@ def _timed(label: str, fn: Callable[[], Any]) -> tuple[Any, float]:
     return result, elapsed
 
 
-def format_traverse_table(summary: dict[str, Any]) -> str:
-    """Render the traverse summary (per sensor, per localizer) as a fixed-width text table."""
-    header = (f"{'sensor':<8} {'localizer':<11} {'median m':>9} {'3-sigma m':>10} {'head 3s deg':>12} "
-              f"{'dead-reck m':>12} {'dist m':>8} {'cycle ms':>9}")
-    rows = [header, "-" * len(header)]
-    for sensor in ("lidar", "stereo"):
-        for localizer, m in (summary.get(sensor) or {}).items():
-            if not isinstance(m, dict) or "position_err_median_m" not in m:
-                continue
-            rows.append(f"{sensor:<8} {localizer:<11} {m['position_err_median_m']:>9.2f} "
-                        f"{m['position_err_p997_m']:>10.2f} {m['heading_err_p997_deg']:>12.2f} "
-                        f"{m['dead_reckoning_final_m']:>12.2f} {m['distance_m']:>8.0f} {m['cycle_ms_median']:>9.1f}")
-    return "\n".join(rows)
-
-
 def main(argv: list[str] | None = None) -> int:
     """Run the demo on ``--site`` (default ``demo``); returns a process exit code."""
     parser = argparse.ArgumentParser(prog="python -m pipelines.demo", description=__doc__.splitlines()[0])
@@ -52,12 +39,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--build-root", default="build", help="where site outputs go (default: build)")
     args = parser.parse_args(argv)
     build_root = Path(args.build_root)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-                        datefmt="%H:%M:%S")
+    configure_logging()
 
     from pipelines.map import build_site_catalog
     from pipelines.qa import build_qa_report
-    from pipelines.traverse import run_traverse
+    from pipelines.traverse import format_traverse_table, run_traverse
 
     t_start = time.perf_counter()
     catalog_summary, t_map = _timed("crater catalog (make map)",

@@ -31,7 +31,8 @@ from pipelines.stage_merge import merge_sources
 from pipelines.stage_ortho import (COVERAGE_TIF, ORTHO_DEM_TIF, ORTHO_TIF, OrthoBuilder, build_ortho_default,
                                    coverage_sampler, fully_covered, has_ortho, run_ortho)
 from pipelines.stage_site import load_site_inputs, real_site_files, run_site
-from pipelines.stages import Stage, StageContext, StageError, run_stages
+from pipelines.cli import configure_logging, run_job
+from pipelines.stages import Stage, StageContext, run_stages
 
 log = logging.getLogger("pipelines.map")
 
@@ -186,23 +187,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--force", nargs="*", default=(), choices=STAGE_NAMES, help="stages to rerun")
     parser.add_argument("--scheduler", help="address of an existing Dask scheduler")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-                        datefmt="%H:%M:%S")
+    configure_logging()
     import distributed  # noqa: F401  (sets its loggers up on import; quieten them afterwards)
 
     logging.getLogger("distributed").setLevel(logging.WARNING)
-    try:
+
+    def job() -> None:
         summary = build_site_catalog(args.site, args.build_root, tuple(args.force), args.scheduler)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except StageError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    print(f"{summary['site']}: {summary['n_craters']} craters in {summary['n_tiles']} tiles -> "
-          f"{summary['catalog_dir']} ({summary['seconds']} s; "
-          + ", ".join(f"{k} {v}" for k, v in summary["stages"].items()) + ")")
-    return 0
+        print(f"{summary['site']}: {summary['n_craters']} craters in {summary['n_tiles']} tiles -> "
+              f"{summary['catalog_dir']} ({summary['seconds']} s; "
+              + ", ".join(f"{k} {v}" for k, v in summary["stages"].items()) + ")")
+
+    return run_job(job)
 
 
 if __name__ == "__main__":

@@ -41,7 +41,8 @@ from pipelines.stage_config import load_map_config
 from pipelines.stage_detect import DEFAULT_DETECTOR, detector_name, read_dem_window, resolve_detector
 from pipelines.stage_ortho import COVERAGE_TIF, ORTHO_TIF, has_ortho
 from pipelines.stage_site import SiteInputs, load_site_inputs
-from pipelines.stages import Stage, StageContext, StageError, run_stage
+from pipelines.cli import configure_logging, run_job
+from pipelines.stages import Stage, StageContext, run_stage
 
 log = logging.getLogger("pipelines.qa")
 
@@ -364,17 +365,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--site", default="demo", help="site name under pipelines/sites/ or a .toml path")
     parser.add_argument("--build-root", default=str(BUILD_ROOT), help="build folder (default: build)")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-                        datefmt="%H:%M:%S")
-    try:
-        print(build_qa_report(args.site, args.build_root))
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except StageError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    return 0
+    configure_logging()
+    return run_job(lambda: print(build_qa_report(args.site, args.build_root)))
 
 
 if __name__ == "__main__":

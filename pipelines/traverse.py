@@ -31,6 +31,7 @@ from onboard.detect import LidarDetectorConfig
 from onboard.geometry import compose, wrap_angle
 from onboard.localizer import Localizer, LocalizerConfig
 from onboard.tiles import read_craters
+from pipelines.cli import configure_logging, run_job
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (backend chosen first)
@@ -229,10 +230,23 @@ def run_traverse(site_name: str, config: TraverseRunConfig = TraverseRunConfig()
     return summary
 
 
+def format_traverse_table(summary: dict[str, Any]) -> str:
+    """Render the traverse summary (per sensor, per localizer) as a fixed-width text table."""
+    header = (f"{'sensor':<8} {'localizer':<11} {'median m':>9} {'3-sigma m':>10} {'head 3s deg':>12} "
+              f"{'dead-reck m':>12} {'dist m':>8} {'cycle ms':>9}")
+    rows = [header, "-" * len(header)]
+    for sensor in ("lidar", "stereo"):
+        for localizer, m in (summary.get(sensor) or {}).items():
+            if not isinstance(m, dict) or "position_err_median_m" not in m:
+                continue
+            rows.append(f"{sensor:<8} {localizer:<11} {m['position_err_median_m']:>9.2f} "
+                        f"{m['position_err_p997_m']:>10.2f} {m['heading_err_p997_deg']:>12.2f} "
+                        f"{m['dead_reckoning_final_m']:>12.2f} {m['distance_m']:>8.0f} {m['cycle_ms_median']:>9.1f}")
+    return "\n".join(rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     """CLI entry: run the traverse of ``--site`` and print the final error table."""
-    from pipelines.demo import format_traverse_table
-
     parser = argparse.ArgumentParser(prog="python -m pipelines.traverse", description=__doc__.splitlines()[0])
     parser.add_argument("--site", default="demo", help="site name under build/ (default: demo)")
     parser.add_argument("--steps", type=int, default=TraverseRunConfig.steps)
@@ -241,18 +255,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sensors", default=",".join(SENSORS), help="comma list of lidar,stereo")
     parser.add_argument("--build-root", type=Path, default=BUILD_ROOT)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-                        datefmt="%H:%M:%S")
-    try:
+    configure_logging()
+
+    def job() -> None:
         config = TraverseRunConfig(steps=args.steps, step_m=args.step_m, seed=args.seed,
                                    sensors=tuple(s for s in args.sensors.split(",") if s))
-        summary = run_traverse(args.site, config, args.build_root)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print(format_traverse_table(summary))
-    print(f"wrote {args.build_root / args.site / 'traverse'}/summary.json, traverse.png, error_vs_distance.png")
-    return 0
+        print(format_traverse_table(run_traverse(args.site, config, args.build_root)))
+        print(f"wrote {args.build_root / args.site / 'traverse'}/summary.json, traverse.png, error_vs_distance.png")
+
+    return run_job(job)
 
 
 if __name__ == "__main__":

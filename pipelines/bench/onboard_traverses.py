@@ -28,8 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from catalog.atomic import write_text_atomic
-from pipelines.demo import format_traverse_table
-from pipelines.traverse import BUILD_ROOT, TraverseRunConfig, run_traverse
+from pipelines.traverse import BUILD_ROOT, TraverseRunConfig, format_traverse_table, run_traverse
 
 log = logging.getLogger("pipelines.bench.onboard_traverses")
 
