@@ -1,6 +1,6 @@
 """Localization benchmark (issue 2): the seed paper's Monte Carlo environment and harder scenarios.
 
-    python -m pipelines.bench.loc [--quick] [--out build/bench/loc.json] [--seed0 1000]
+    python -m pipelines.bench.loc [--quick] [--only SCENARIO ...] [--out build/bench/loc.json] [--seed0 1000]
 
 Prints a table (final error median / p95 / max, heading p95, NEES, error / CRB, dead reckoning, ms per step) and
 the issue's targets, writes JSON and PNG figures under build/bench/. Reported seeds start at 1000; the estimators
@@ -160,6 +160,12 @@ def print_table(res: dict, tgt: list[dict]) -> None:
                   f"{e['final_err_max_m']:>8.2f}{e['heading_err_p95_deg']:>7.2f}{e['nees_mean']:>7.2f}"
                   f"{e['err_over_crb_median']:>6.2f}{e['converged_fraction']:>6.2f}"
                   f"{s['dead_reckoning_final_median_m']:>8.2f}{e['ms_per_step_median']:>7.2f}")
+    print("\nagainst the posterior CRB (what an estimator attaining the bound would score; 95 % CI of the PF median):")
+    for name, s in res["scenarios"].items():
+        ci = s["pf"]["final_err_median_ci95_m"]
+        print(f"  {name:<14} bound median {s['crb_expected_median_m']:.3f} m, bound heading p95 "
+              f"{s['crb_expected_heading_p95_deg']:.2f} deg; PF median {s['pf']['final_err_median_m']:.3f} m "
+              f"[{ci[0]:.3f}, {ci[1]:.3f}]")
     sp = res["speed"]
     print(f"\nspeed (1 thread, CPU time; wall in brackets): PF {sp['n_particles']} particles + "
           f"{sp['n_detections']} detections: {sp['pf_step_ms_median']:.2f} ({sp['pf_step_wall_ms_median']:.2f}) "
@@ -174,6 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="smoke run: 3 scenarios, 2 runs, 60 m traverses")
     ap.add_argument("--out", type=Path, default=REPO / "build" / "bench" / "loc.json")
+    ap.add_argument("--only", nargs="+", metavar="SCENARIO", help="run only these scenarios (names as in the table)")
     ap.add_argument("--seed0", type=int, default=1000, help="first seed (tuning used seeds 0-19)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", stream=sys.stderr)
@@ -183,6 +190,8 @@ def main(argv: list[str] | None = None) -> int:
     t_start = time.time()
     with threadpool_limits(1):
         for sc in scenarios(args.quick):
+            if args.only and sc.name not in args.only:
+                continue
             t0 = time.time()
             runs = [run_once(sc.world, args.seed0 + i, sc.n_particles, snapshot_every=15 if i == 0 else 0)
                     for i in range(sc.n_runs)]

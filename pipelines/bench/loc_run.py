@@ -35,6 +35,7 @@ class Run:
     tracks: dict[str, Track]
     dr_err_m: np.ndarray
     crb_m: np.ndarray
+    crb_cov_final: np.ndarray
     truth_xy: np.ndarray
     dr_xy: np.ndarray
     snapshots: list[tuple[int, np.ndarray]]
@@ -86,7 +87,27 @@ def run_once(cfg: WorldConfig, seed: int, n_particles: int, snapshot_every: int 
         if snapshot_every and i % snapshot_every == 0 and not est["pf"].searching:
             snaps.append((i, est["pf"].particles[:: max(1, n_particles // 1000), :2].copy()))
     return Run(seed, cfg.step_m * np.arange(1, len(odo) + 1), tracks, np.array(dr_err), np.array(crb_m),
-               np.array([[p.x, p.y] for p in poses[1:]]), np.array(dr_xy), snaps)
+               bound.cov.copy(), np.array([[p.x, p.y] for p in poses[1:]]), np.array(dr_xy), snaps)
+
+
+def bound_quantiles(runs: list[Run], samples_per_run: int = 2000, seed: int = 0) -> dict:
+    """What an estimator attaining the posterior CRB would score: median final position error (m) and p95
+    heading error (deg), from errors drawn from each run's final bound covariance and pooled over the runs."""
+    rng = np.random.default_rng(seed)
+    pos, hdg = [], []
+    for r in runs:
+        e = rng.multivariate_normal(np.zeros(3), r.crb_cov_final, samples_per_run)
+        pos.append(np.hypot(e[:, 0], e[:, 1]))
+        hdg.append(np.rad2deg(np.abs(e[:, 2])))
+    return {"crb_expected_median_m": float(np.median(np.concatenate(pos))),
+            "crb_expected_heading_p95_deg": float(np.percentile(np.concatenate(hdg), 95))}
+
+
+def median_ci95(values: np.ndarray, n_boot: int = 2000, seed: int = 0) -> list[float]:
+    """Bootstrap 95 % interval of the median of ``values`` (the run-to-run spread of a Monte Carlo median)."""
+    rng = np.random.default_rng(seed)
+    boot = np.median(rng.choice(values, (n_boot, len(values))), axis=1)
+    return [float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))]
 
 
 def summarize(runs: list[Run], cfg: WorldConfig, burn_in_m: float = 50.0, at_m: float = 150.0,
@@ -95,9 +116,10 @@ def summarize(runs: list[Run], cfg: WorldConfig, burn_in_m: float = 50.0, at_m: 
 
     NEES: mean over the steps after ``burn_in_m`` of driving with status "tracking". ``at_m``: distance at which
     the wide-prior metrics are read. ``converged_m``: final error (m) under which a tracking run has converged.
+    The ``crb_expected_*`` figures are what an estimator attaining the bound would score (``bound_quantiles``).
     """
     out: dict = {"n_runs": len(runs), "dead_reckoning_final_median_m": float(np.median([r.dr_err_m[-1] for r in runs])),
-                 "crb_final_median_m": float(np.median([r.crb_m[-1] for r in runs]))}
+                 "crb_final_median_m": float(np.median([r.crb_m[-1] for r in runs])), **bound_quantiles(runs)}
     i_at = min(int(round(at_m / cfg.step_m)) - 1, len(runs[0].distance_m) - 1)
     for name in ESTIMATORS:
         tr = [r.tracks[name] for r in runs]
@@ -109,6 +131,7 @@ def summarize(runs: list[Run], cfg: WorldConfig, burn_in_m: float = 50.0, at_m: 
         ms = np.concatenate([t.ms for t in tr])
         out[name] = {
             "final_err_median_m": float(np.median(final)),
+            "final_err_median_ci95_m": median_ci95(final),
             "final_err_p95_m": float(np.percentile(final, 95)),
             "final_err_max_m": float(final.max()),
             "heading_err_p95_deg": float(np.percentile([t.heading_err_deg[-1] for t in tr], 95)),
