@@ -33,13 +33,7 @@ class MeasurementConfig:
         (sets the likelihood tempering of ``tempering``).
     diameter_sigma_m, diameter_sigma_rel: detection diameter error, absolute (m) and relative, in quadrature.
     clutter_per_m2: density of unexplained detections relative to the matched-crater density (1/m^2): sets how far
-        a detection may sit from every catalog crater before it counts as clutter (about 3 sigma by default). The
-        particle filter adapts it online from the fraction of unexplained detections (``adaptive_clutter``);
-        this value is its start and the fixed value of every other user.
-    adaptive_clutter: let the particle filter estimate the clutter fraction online (see ``clutter_density``).
-    clutter_fraction_init: starting estimate of the fraction of detections that no catalog crater explains.
-    clutter_memory_steps: updates over which the online clutter fraction is averaged.
-    clutter_min_per_m2, clutter_max_per_m2: bounds on the adapted clutter density (1/m^2).
+        a detection may sit from every catalog crater before it counts as clutter (about 3 sigma by default).
     diameter_bin_ratio: ratio between successive diameter-bin edges.
     res_m: table cell size (m). half_size_m: minimum half width of the table window (m).
     max_cells: cap on bins x rows x cols; the cell size grows when a wider window is needed.
@@ -50,11 +44,6 @@ class MeasurementConfig:
     diameter_sigma_m: float = 1.0
     diameter_sigma_rel: float = 0.05
     clutter_per_m2: float = 1e-4
-    adaptive_clutter: bool = True
-    clutter_fraction_init: float = 0.15
-    clutter_memory_steps: float = 10.0
-    clutter_min_per_m2: float = 1e-6
-    clutter_max_per_m2: float = 1e-4
     diameter_bin_ratio: float = 1.3
     res_m: float = 0.5
     half_size_m: float = 80.0
@@ -69,17 +58,6 @@ class MeasurementConfig:
         """
         return (var_det + var_cat) / (var_det + self.catalog_error_sightings * var_cat)
 
-    def clutter_density(self, fraction: float, crater_density_per_m2: float) -> float:
-        """Clutter term (1/m^2) of the unnormalised mixture when ``fraction`` of the detections are unexplained.
-
-        With detections explained by one of the catalog's craters (density ``crater_density_per_m2``, 1/m^2) or
-        uniform clutter, the mixture ``(1 - f) / M sum_j N_j + f / A`` scaled by ``M / (1 - f)`` has the clutter
-        term ``rho f / (1 - f)``; it is bounded to [``clutter_min_per_m2``, ``clutter_max_per_m2``].
-        """
-        f = min(max(fraction, 0.0), 0.95)
-        return float(np.clip(crater_density_per_m2 * f / (1.0 - f), self.clutter_min_per_m2,
-                             self.clutter_max_per_m2))
-
     def diameter_sigma(self, diameter: np.ndarray) -> np.ndarray:
         """1-sigma diameter error (m) of a detection of a crater of ``diameter`` (m)."""
         return np.hypot(self.diameter_sigma_m, self.diameter_sigma_rel * np.asarray(diameter))
@@ -89,10 +67,7 @@ class LikelihoodField:
     """``log L`` tables (float32) on a square window of the map, one per diameter bin; see the module docstring."""
 
     def __init__(self, cmap: CraterMap, center_xy: tuple[float, float], half_size_m: float, sigma_m: float,
-                 config: MeasurementConfig, clutter_fraction: float | None = None) -> None:
-        """Tables for the window of half width ``half_size_m`` (m) around ``center_xy`` (map frame, m) with kernel
-        ``sigma_m`` (m). The clutter term is ``config.clutter_per_m2``, or with ``clutter_fraction`` (the fraction
-        of unexplained detections) ``config.clutter_density`` of it and the window's crater density."""
+                 config: MeasurementConfig) -> None:
         self.sigma_m = float(sigma_m)
         dmin, dmax = (float(cmap.diameter.min()), float(cmap.diameter.max())) if len(cmap) else (1.0, 2.0)
         n_edges = int(np.ceil(np.log(dmax / dmin) / np.log(config.diameter_bin_ratio))) + 1
@@ -109,15 +84,11 @@ class LikelihoodField:
         self.y0 = center_xy[1] - 0.5 * side * res
         self.side = side
         self.n_bins = nb
+        self.log_clutter = float(np.log(config.clutter_per_m2))
 
         margin = _MARGIN_SIGMAS * sigma_m
         idx = cmap.query_bbox(self.x0 - margin, self.y0 - margin, self.x0 + side * res + margin,
                               self.y0 + side * res + margin)
-        #: catalog craters per m^2 in the window (its margin included)
-        self.crater_density = len(idx) / (side * res + 2.0 * margin) ** 2
-        self.clutter_per_m2 = (config.clutter_per_m2 if clutter_fraction is None
-                               else config.clutter_density(clutter_fraction, self.crater_density))
-        self.log_clutter = float(np.log(self.clutter_per_m2))
         dens = np.zeros((nb, side, side), dtype=np.float32)
         if len(idx):
             w = self._bin_probabilities(cmap.diameter[idx], config)
@@ -130,7 +101,7 @@ class LikelihoodField:
             for b in np.nonzero(use.any(axis=0))[0]:  # separable: sum_j w_jb gy_j(row) gx_j(col)
                 j = np.nonzero(use[:, b])[0]
                 dens[b] = (gy[j].T * w[j, b]) @ gx[j]
-        table = np.log(np.float32(self.clutter_per_m2) + dens)
+        table = np.log(np.float32(config.clutter_per_m2) + dens)
         # the outermost ring is pure clutter, so a lookup clipped onto it reads "no crater"
         table[:, 0, :] = table[:, -1, :] = table[:, :, 0] = table[:, :, -1] = self.log_clutter
         self.table = table.ravel()

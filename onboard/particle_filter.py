@@ -76,7 +76,6 @@ class ParticleFilter(GlobalSearchHandoff):
         self.log_w = np.zeros(self.n)
         self._w: np.ndarray | None = None
         self._alpha = 1.0
-        self._clutter_fraction = self.config.measurement.clutter_fraction_init
         cov = check_prior(prior, prior_sigma)
         self._start(prior.as_array(), cov)
 
@@ -109,11 +108,6 @@ class ParticleFilter(GlobalSearchHandoff):
         self.cmap = cmap
         self._field = None
 
-    @property
-    def clutter_per_m2(self) -> float:
-        """Clutter term (1/m^2) of the measurement model in use: learnt online unless adaptation is off."""
-        return self._field.clutter_per_m2 if self._field is not None else self.config.measurement.clutter_per_m2
-
     # -- filter steps (predict/update/searching come from GlobalSearchHandoff) ----------------------------------
     def _propagate(self, dx: float, dy: float, dheading: float) -> None:
         """Sample the motion model for every particle (rover-frame increment)."""
@@ -138,20 +132,8 @@ class ParticleFilter(GlobalSearchHandoff):
         self._w = None
         best = int(np.argmax(self.log_w))
         self._n_matched = int(np.count_nonzero(ll[best] > fld.log_clutter + 1.0))
-        self._learn_clutter(ll[best], fld.log_clutter)
         if self._neff() < self.config.resample_neff * self.n:
             self._resample()
-
-    def _learn_clutter(self, ll_best: np.ndarray, log_clutter: float) -> None:
-        """One EM step on the clutter fraction: the mean clutter responsibility of the detections at the best
-        particle, averaged over ``clutter_memory_steps`` updates."""
-        meas = self.config.measurement
-        if not meas.adaptive_clutter:
-            return
-        responsibility = float(np.mean(np.exp(np.minimum(log_clutter - ll_best.astype(np.float64), 0.0))))
-        rate = 1.0 / meas.clutter_memory_steps
-        self._clutter_fraction += rate * (responsibility - self._clutter_fraction)
-
 
     def _field_for(self, det: np.ndarray) -> LikelihoodField | None:
         """The lookup table for these detections, rebuilt when the particles or their sensing reach leave it.
@@ -164,17 +146,12 @@ class ParticleFilter(GlobalSearchHandoff):
         lo, hi = self.particles[:, :2].min(axis=0) - reach, self.particles[:, :2].max(axis=0) + reach
         sigma, self._alpha = self._error_model(sig_det, lo, hi)
         fld = self._field
-        stale = fld is None or not fld.contains(lo[0], lo[1], hi[0], hi[1]) or abs(fld.sigma_m / sigma - 1.0) > 0.15
-        if not stale and meas.adaptive_clutter:  # rebuild when the learnt clutter moved by more than a factor 2
-            stale = abs(np.log(meas.clutter_density(self._clutter_fraction, fld.crater_density)
-                               / fld.clutter_per_m2)) > np.log(2.0)
-        if stale:
+        if fld is None or not fld.contains(lo[0], lo[1], hi[0], hi[1]) or abs(fld.sigma_m / sigma - 1.0) > 0.15:
             if not self._covered(self._moments(self._weights())[1]):
                 return None
             half = max(meas.half_size_m, 0.5 * float((hi - lo).max()) + 20.0)
             center = (float(0.5 * (lo[0] + hi[0])), float(0.5 * (lo[1] + hi[1])))
-            fraction = self._clutter_fraction if meas.adaptive_clutter else None
-            fld = self._field = LikelihoodField(self.cmap, center, half, sigma, meas, fraction)
+            fld = self._field = LikelihoodField(self.cmap, center, half, sigma, meas)
         return fld
 
     def _error_model(self, sig_det: float, lo: np.ndarray, hi: np.ndarray) -> tuple[float, float]:

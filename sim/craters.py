@@ -5,14 +5,17 @@ a parabolic bowl (with a flat floor for larger craters) down to ``rim - depth`` 
 of height ``rim`` at rho = 1 and an ejecta blanket falling off as rho^-3 out to ``RHO_MAX``. Degradation
 rounds the rim and shallows the bowl. Stamping follows the "inheritance" model of landscape-evolution codes:
 inside the cavity the older topography is replaced, outside it the ejecta is added on top, so younger craters
-superpose on older ones.
+superpose on older ones. After stamping, :func:`overprint` and :func:`apparent_state` read each crater's apparent
+state (depth, crest diameter, obliteration) for the truth table, since what a mapper can see is what is left.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
+from scipy.spatial import cKDTree
 
 RHO_MAX = 3.0          # ejecta extent in crater radii
 _N_RHO = 2049          # samples of the radial profile tables (looked up by nearest sample)
@@ -155,3 +158,128 @@ def stamp_boulder(height: np.ndarray, col: float, row: float, diameter_px: float
     rows, cols, dist = win
     bump = np.sqrt(np.clip(1.0 - (dist / np.float32(radius)) ** 2, 0.0, None))
     height[rows, cols] += np.float32(height_m) * bump
+
+
+@dataclass(frozen=True)
+class ApparentConfig:
+    """How the truth table's apparent (as-rendered) state of each crater is read from the final height field.
+
+    Profiles are azimuthal means of ``n_rays`` rays (a full circle cancels any regional tilt; at the grid edge
+    the rays on the grid, at least ``min_valid_rays`` of them), sampled at ``n_floor_samples`` radii over
+    [0, floor_radius] and ``n_crest_samples`` over ``crest_window`` (radii). The apparent floor is the
+    profile's minimum within ``floor_radius``, the apparent crest its maximum in ``crest_window``
+    (parabolic sub-sample on the fine crest grid; isolated craters measure within 1 % of their formed depth
+    and diameter).
+    Overprint: ``n_rim_points`` points on the formed rim; a point is destroyed when it lies inside the rim of
+    a younger crater at least ``destroyer_min_ratio`` x as large. A crater is obliterated when at least
+    ``obliterated_rim_fraction`` of its rim is destroyed or its centre lies inside the rim of a younger crater
+    at least as large.
+    """
+
+    n_rays: int = 16
+    min_valid_rays: float = 0.5
+    floor_radius: float = 0.3
+    n_floor_samples: int = 7
+    crest_window: tuple[float, float] = (0.7, 1.4)
+    n_crest_samples: int = 71
+    n_rim_points: int = 16
+    destroyer_min_ratio: float = 0.5
+    obliterated_rim_fraction: float = 0.5
+
+
+@dataclass(frozen=True)
+class ApparentState:
+    """Per-crater apparent state, arrays of shape (k,).
+
+    depth: crest-to-floor depth of the azimuthal-mean profile (height units; NaN where the profile leaves the grid).
+    diameter_px: twice the crest radius of that profile (pixels; NaN likewise).
+    rim_overprint_fraction: share of the formed rim inside younger craters (see :class:`ApparentConfig`).
+    obliterated: True when the crater's rim or centre was destroyed by younger craters.
+    """
+
+    depth: np.ndarray
+    diameter_px: np.ndarray
+    rim_overprint_fraction: np.ndarray
+    obliterated: np.ndarray
+
+
+def apparent_profiles(height: np.ndarray, col: np.ndarray, row: np.ndarray, diameter_px: np.ndarray,
+                      rho: np.ndarray, config: ApparentConfig = ApparentConfig()) -> np.ndarray:
+    """Azimuthal-mean height profiles (k, rho.size) at radii ``rho`` (crater radii) around circles (pixel
+    centres, diameters in pixels); bilinear (``cv2.remap``); a radius with fewer than ``min_valid_rays`` of
+    its rays on the grid is NaN."""
+    theta = np.linspace(0.0, 2.0 * np.pi, config.n_rays, endpoint=False)
+    radius = 0.5 * np.asarray(diameter_px, float)
+    out = np.full((radius.size, rho.size), np.nan, np.float32)
+    chunk = max(1, 30000 // config.n_rays)       # cv2.remap maps stay below 32767 rows
+    src = np.ascontiguousarray(height, np.float32)
+    for s in range(0, radius.size, chunk):
+        sl = slice(s, s + chunk)
+        r = radius[sl, None, None] * rho[None, None, :]
+        map_x = (np.asarray(col)[sl, None, None] + r * np.cos(theta)[None, :, None]).astype(np.float32)
+        map_y = (np.asarray(row)[sl, None, None] + r * np.sin(theta)[None, :, None]).astype(np.float32)
+        sampled = cv2.remap(src, map_x.reshape(-1, rho.size), map_y.reshape(-1, rho.size), cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
+        rays = sampled.reshape(-1, config.n_rays, rho.size)
+        n_valid = np.isfinite(rays).sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = np.nansum(rays, axis=1) / n_valid
+        out[sl] = np.where(n_valid >= config.min_valid_rays * config.n_rays, mean, np.nan)
+    return out
+
+
+def overprint(x: np.ndarray, y: np.ndarray, diameter: np.ndarray,
+              config: ApparentConfig = ApparentConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """Rim-overprint fraction and centre-destroyed flag of each crater by the craters after it (craters in
+    formation order, oldest first; centres and diameters in one length unit, e.g. metres)."""
+    x, y, diameter = (np.asarray(a, float) for a in (x, y, diameter))
+    n = x.size
+    radius = 0.5 * diameter
+    theta = np.linspace(0.0, 2.0 * np.pi, config.n_rim_points, endpoint=False)
+    rim = np.stack([(x[:, None] + radius[:, None] * np.cos(theta)).ravel(),
+                    (y[:, None] + radius[:, None] * np.sin(theta)).ravel()], axis=1)
+    centres = np.column_stack([x, y])
+    destroyed_rim = np.zeros(rim.shape[0], bool)
+    centre_destroyed = np.zeros(n, bool)
+    if n == 0:
+        return np.zeros(0), centre_destroyed
+    for points, per_crater, min_ratio, hit in ((rim, config.n_rim_points, config.destroyer_min_ratio, destroyed_rim),
+                                               (centres, 1, 1.0, centre_destroyed)):
+        near = cKDTree(points).query_ball_point(centres, radius, return_sorted=False)
+        counts = np.fromiter((len(v) for v in near), int, n)
+        if not counts.sum():
+            continue
+        point = np.concatenate([np.asarray(v, int) for v in near if len(v)])
+        destroyer = np.repeat(np.arange(n), counts)
+        victim = point // per_crater
+        later_and_large = (destroyer > victim) & (diameter[destroyer] >= min_ratio * diameter[victim])
+        hit[point[later_and_large]] = True
+    fraction = destroyed_rim.reshape(n, config.n_rim_points).mean(axis=1)
+    return fraction, centre_destroyed
+
+
+def apparent_state(height: np.ndarray, col: np.ndarray, row: np.ndarray, diameter_px: np.ndarray,
+                   rim_overprint_fraction: np.ndarray, centre_destroyed: np.ndarray,
+                   config: ApparentConfig = ApparentConfig()) -> ApparentState:
+    """Apparent depth and crest diameter measured on the final ``height`` (pixel centres and diameters in
+    pixels), combined with the overprint result of :func:`overprint` into the obliteration flag."""
+    floor_rho = np.linspace(0.0, config.floor_radius, config.n_floor_samples)
+    rho = np.linspace(*config.crest_window, config.n_crest_samples)
+    floor_profiles = apparent_profiles(height, col, row, diameter_px, floor_rho, config)
+    profiles = apparent_profiles(height, col, row, diameter_px, rho, config)
+    complete = np.isfinite(profiles).all(axis=1) & np.isfinite(floor_profiles).all(axis=1)
+    filled = np.where(np.isfinite(profiles), profiles, -np.inf)
+    peak = np.argmax(filled, axis=1)
+    ip = np.clip(peak, 1, rho.size - 2)
+    take = lambda off: np.take_along_axis(filled, (ip + off)[:, None], axis=1)[:, 0]  # noqa: E731
+    left, mid, right = take(-1), take(0), take(1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        denom = left - 2.0 * mid + right
+        offset = np.where(complete & (denom < 0), 0.5 * (left - right) / denom, 0.0)
+    crest_rho = rho[0] + (ip + np.clip(offset, -0.5, 0.5)) * (rho[1] - rho[0])
+    floor = np.where(complete, floor_profiles.min(axis=1), np.nan)
+    depth = np.where(complete, mid - floor, np.nan)
+    diameter = np.where(complete, crest_rho * np.asarray(diameter_px, float), np.nan)
+    obliterated = (np.asarray(rim_overprint_fraction) >= config.obliterated_rim_fraction) | np.asarray(centre_destroyed)
+    return ApparentState(depth=depth, diameter_px=diameter, rim_overprint_fraction=np.asarray(rim_overprint_fraction),
+                         obliterated=obliterated)

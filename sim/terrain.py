@@ -17,13 +17,22 @@ from rasterio.transform import from_origin
 from scipy.ndimage import map_coordinates
 from tqdm import tqdm
 
-from sim.craters import RHO_MAX, Morphology, ProfileBank, stamp_boulder, stamp_crater
+from sim.craters import (RHO_MAX, ApparentConfig, Morphology, ProfileBank, apparent_state, overprint, stamp_boulder,
+                         stamp_crater)
 from sim.fractal import fbm_field
 from sim.sfd import SizeFrequency
 
 log = logging.getLogger(__name__)
 
-CRATER_COLUMNS = ["crater_id", "x_m", "y_m", "diameter_m", "depth_m", "rim_height_m", "degradation", "age"]
+#: formed-crater columns (the crater as stamped) and, after them, :data:`APPARENT_COLUMNS`
+FORMED_COLUMNS = ["crater_id", "x_m", "y_m", "diameter_m", "depth_m", "rim_height_m", "degradation", "age"]
+#: the crater's state on the final height field, after younger craters, boulders and roughness overprinted it
+#: (``sim.craters.ApparentConfig``): apparent_depth_m = crest-to-floor depth of the azimuthal-mean profile (m),
+#: apparent_diameter_m = its crest-to-crest diameter (m), rim_overprint_fraction = share of the formed rim inside
+#: younger craters at least half as large, obliterated = rim mostly destroyed or centre inside a younger crater at
+#: least as large. Apparent depth and diameter are NaN where the profile leaves the grid.
+APPARENT_COLUMNS = ["apparent_depth_m", "apparent_diameter_m", "rim_overprint_fraction", "obliterated"]
+CRATER_COLUMNS = FORMED_COLUMNS + APPARENT_COLUMNS
 BOULDER_COLUMNS = ["x_m", "y_m", "diameter_m", "height_m"]
 _BYTES_PER_PIXEL = 40  # peak working memory of make_terrain per pixel (height, albedo, FFT buffers)
 
@@ -52,6 +61,7 @@ class TerrainConfig:
     slope_deg: float = 0.0              # optional regional slope
     slope_azimuth_deg: float = 0.0      # direction the surface rises towards, clockwise from north
     max_memory_gb: float = 12.0         # refuse sites whose working memory would exceed this
+    apparent: ApparentConfig = field(default_factory=ApparentConfig)  # how the truth's apparent columns are read
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.size_m) and self.size_m > 0):
@@ -137,9 +147,10 @@ class Terrain:
 def make_terrain(config: TerrainConfig = TerrainConfig(), seed: int = 0) -> Terrain:
     """Generate a site: fractal background, time-ordered craters from ``config.sfd``, boulders, slope.
 
-    The truth table holds each crater as formed; younger craters overprint some older ones (as on the Moon), so
-    the DEM of an old crater can differ from its row. Deterministic for (config, seed). A 200 m site at 0.5 m/px
-    takes ~0.2 s; 1 km at 0.2 m/px ~30-50 s on the shared 2-core machine.
+    The truth table holds each crater as formed (:data:`FORMED_COLUMNS`) and as it appears on the final height
+    field after younger craters overprinted it (:data:`APPARENT_COLUMNS`). Deterministic for (config, seed).
+    A 200 m site at 0.5 m/px takes ~0.15 s CPU (0.03 s of it for the apparent state); 1 km at 0.2 m/px ~15 s CPU
+    (~4 s apparent state), more wall time on the shared 2-core machine.
     """
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
@@ -175,17 +186,19 @@ def make_terrain(config: TerrainConfig = TerrainConfig(), seed: int = 0) -> Terr
         y = y_north - (np.arange(h_px, dtype=np.float32) + 0.5) * res
         height += np.float32(np.tan(np.radians(config.slope_deg))) * (
             np.float32(np.sin(az)) * x[None, :] + np.float32(np.cos(az)) * y[:, None])
-    inside = craters[(craters.x_m.abs() <= 0.5 * config.size_m) & (craters.y_m.abs() <= 0.5 * config.size_m)]
+    in_site = ((craters.x_m.abs() <= 0.5 * config.size_m) & (craters.y_m.abs() <= 0.5 * config.size_m)).to_numpy()
+    inside = _with_apparent_state(craters, height, res, x_west, y_north, config.apparent, in_site)
     log.info("terrain %dx%d px at %.2f m: %d craters (%d centred inside), %d boulders in %.1f s",
              h_px, w_px, res, len(craters), len(inside), len(boulders), time.perf_counter() - t0)
     return Terrain(height=height, albedo=albedo.astype(np.float32), res_m=res, x_west_m=x_west, y_north_m=y_north,
-                   craters=inside.reset_index(drop=True), boulders=boulders, config=config, seed=seed)
+                   craters=inside, boulders=boulders, config=config, seed=seed)
 
 
 def add_crater(terrain: Terrain, x_m: float, y_m: float, diameter_m: float, degradation: float = 0.0) -> int:
     """Superpose one youngest crater centred at map (x_m, y_m) in place; returns its crater_id.
 
-    Depth and rim follow ``terrain.config.morphology`` for ``degradation`` in [0, 1]; the truth table gains a row.
+    Depth and rim follow ``terrain.config.morphology`` for ``degradation`` in [0, 1]; the truth table gains a row,
+    and the apparent state of the craters it can reach is measured again.
     """
     if not diameter_m > 2 * terrain.res_m:
         raise ValueError(f"diameter_m must exceed two pixels ({2 * terrain.res_m} m), got {diameter_m}")
@@ -200,8 +213,33 @@ def add_crater(terrain: Terrain, x_m: float, y_m: float, diameter_m: float, degr
     crater_id = int(terrain.craters.crater_id.max()) + 1 if len(terrain.craters) else 0
     row_df = pd.DataFrame([{"crater_id": crater_id, "x_m": x_m, "y_m": y_m, "diameter_m": diameter_m,
                             "depth_m": depth, "rim_height_m": rim, "degradation": degradation, "age": 0.0}])
-    terrain.craters = pd.concat([terrain.craters, row_df], ignore_index=True)[CRATER_COLUMNS]
+    craters = pd.concat([terrain.craters[FORMED_COLUMNS], row_df], ignore_index=True)
+    updated = _with_apparent_state(craters, terrain.height, terrain.res_m, terrain.x_west_m, terrain.y_north_m,
+                                   terrain.config.apparent, np.ones(len(craters), bool))
+    # only craters the new one can reach change; the others keep their state (measured with all site craters)
+    reach = np.hypot(craters.x_m - x_m, craters.y_m - y_m) < 0.5 * RHO_MAX * (diameter_m + craters.diameter_m)
+    old = terrain.craters.reindex(columns=CRATER_COLUMNS)
+    terrain.craters = pd.concat([old, updated.iloc[[-1]]], ignore_index=True)
+    terrain.craters.loc[reach.to_numpy(), APPARENT_COLUMNS] = updated.loc[reach.to_numpy(), APPARENT_COLUMNS]
     return crater_id
+
+
+def _with_apparent_state(craters: pd.DataFrame, height: np.ndarray, res_m: float, x_west_m: float,
+                         y_north_m: float, config: ApparentConfig, keep: np.ndarray) -> pd.DataFrame:
+    """The ``keep`` rows of ``craters`` (formed columns, oldest first, all that can overprint) with the apparent
+    columns measured on the final ``height``."""
+    fraction, centre_destroyed = overprint(craters.x_m.to_numpy(), craters.y_m.to_numpy(),
+                                           craters.diameter_m.to_numpy(), config)
+    out = craters[keep].reset_index(drop=True)
+    col = (out.x_m.to_numpy() - x_west_m) / res_m - 0.5
+    row = (y_north_m - out.y_m.to_numpy()) / res_m - 0.5
+    state = apparent_state(height, col, row, out.diameter_m.to_numpy() / res_m, fraction[keep],
+                           centre_destroyed[keep], config)
+    out["apparent_depth_m"] = state.depth
+    out["apparent_diameter_m"] = state.diameter_px * res_m
+    out["rim_overprint_fraction"] = state.rim_overprint_fraction
+    out["obliterated"] = state.obliterated
+    return out[CRATER_COLUMNS]
 
 
 @functools.lru_cache(maxsize=4)
@@ -236,7 +274,7 @@ def _sample_craters(config: TerrainConfig, rng: np.random.Generator) -> pd.DataF
         "depth_m": m.depth_ratio(degradation) * diameter,
         "rim_height_m": m.rim_ratio(degradation) * diameter,
         "degradation": degradation, "age": age,
-    })[CRATER_COLUMNS]
+    })[FORMED_COLUMNS]
 
 
 def _sample_boulders(config: TerrainConfig, craters: pd.DataFrame, rng: np.random.Generator) -> pd.DataFrame:

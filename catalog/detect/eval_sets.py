@@ -35,6 +35,7 @@ class Scene:
     det_region: optional predicate (k, 3) -> bool for detections that lie in the scored area;
     metric: optional map of (k, 3) pixel circles to ground-pixel circles for matching, e.g. (k, 4) with
         3-D centres on the sphere for a global equirectangular grid.
+    extra_truth_keep: further named truth subsets scored alongside ``truth_keep`` (e.g. sim "all").
     """
 
     name: str
@@ -51,15 +52,20 @@ class Scene:
     truth_depth_px: np.ndarray | None = None
     det_region: Callable[[np.ndarray], np.ndarray] | None = None
     metric: Callable[[np.ndarray], np.ndarray] | None = None
+    extra_truth_keep: dict[str, np.ndarray] = field(default_factory=dict)
     info: dict = field(default_factory=dict)
 
 
 def sim_scenes(n: int, size_m: float = 500.0, res_m: float = 0.5, dtm_res_m: float = 1.0,
-               with_dtm: bool = False) -> Iterator[Scene]:
-    """Held-out sim sites (seeds 9000+): NAC-like image, optional coarser noisy DTM resampled to its grid."""
+               with_dtm: bool = False, seed0: int = SIM_SEED0,
+               criteria: VisibleTruth | None = None) -> Iterator[Scene]:
+    """Held-out sim sites (seeds ``seed0``.. ``seed0 + n - 1``, default 9000+): NAC-like image, optional coarser
+    noisy DTM resampled to its grid. Scored on the visible truth (``criteria``, default :class:`VisibleTruth`);
+    ``extra_truth_keep["all"]`` is every crater above the size cut."""
     from sim.orbital import orbital_dtm, orbital_image  # sim is used only to make evaluation inputs
     from sim.terrain import TerrainConfig, make_terrain
-    for seed in range(SIM_SEED0, SIM_SEED0 + n):
+    criteria = criteria if criteria is not None else VisibleTruth()
+    for seed in range(seed0, seed0 + n):
         rng = np.random.default_rng(seed)
         azimuth, incidence = float(rng.uniform(0.0, 360.0)), float(rng.uniform(55.0, 82.0))
         terrain = make_terrain(TerrainConfig(size_m=size_m, res_m=res_m), seed=seed)
@@ -68,13 +74,48 @@ def sim_scenes(n: int, size_m: float = 500.0, res_m: float = 0.5, dtm_res_m: flo
         if with_dtm:
             coarse, _ = orbital_dtm(terrain, res_m=dtm_res_m, seed=seed)
             dem = cv2.resize(coarse, image.shape[::-1], interpolation=cv2.INTER_LINEAR)
-        craters = terrain.craters
-        truth = np.column_stack([(craters["x_m"] - terrain.x_west_m) / res_m - 0.5,
-                                 (terrain.y_north_m - craters["y_m"]) / res_m - 0.5, craters["diameter_m"] / res_m])
-        yield Scene(name=f"sim-{seed}", resolution_m=res_m, truth=truth, truth_keep=truth[:, 2] >= 10.0,
-                    min_det_px=10.0, image=image, dem=dem, sun_azimuth_deg=azimuth, sun_incidence_deg=incidence,
-                    truth_depth_px=craters["depth_m"].to_numpy(float) / res_m,
+        truth, depth_px, visible = sim_truth(terrain.craters, terrain.x_west_m, terrain.y_north_m, res_m, criteria)
+        large = truth[:, 2] >= criteria.min_diameter_px
+        yield Scene(name=f"sim-{seed}", resolution_m=res_m, truth=truth, truth_keep=visible, min_det_px=10.0,
+                    image=image, dem=dem, sun_azimuth_deg=azimuth, sun_incidence_deg=incidence,
+                    truth_depth_px=depth_px, extra_truth_keep={"all": large},
                     info={"sun_azimuth_deg": azimuth, "sun_incidence_deg": incidence})
+
+
+@dataclass(frozen=True)
+class VisibleTruth:
+    """Which sim truth craters a detector is scored on: the issue's rule for the independent DEMs, applied to
+    the sim truth's apparent state (``sim.terrain.APPARENT_COLUMNS``).
+
+    min_diameter_px: size cut (10). min_apparent_depth_ratio: apparent rim-to-floor depth / D (0.05).
+    drop_obliterated: drop craters whose rim or centre a younger crater destroyed (True).
+    """
+
+    min_diameter_px: float = 10.0
+    min_apparent_depth_ratio: float = 0.05
+    drop_obliterated: bool = True
+
+
+def sim_truth(craters: pd.DataFrame, x_west_m: float, y_north_m: float, res_m: float,
+              criteria: VisibleTruth = VisibleTruth()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sim truth circles (m, 3: col, row, formed crest diameter px), their apparent rim-to-floor depths (px: on
+    the final height field, after later craters and degradation; the formed depth where the apparent one is NaN),
+    which is what any measurement can see, and the visible-truth mask (apparent depth / formed diameter).
+
+    The formed diameter is the rendered crest: the profile keeps the crest at rho = 1 (isolated craters
+    measure within 1 %); ``apparent_diameter_m`` adds the shift of the azimuthal-mean crest on the rough,
+    overprinted site (median +1.5 % for young craters), which is mostly the noise bias of picking the top of an
+    asymmetric, rounded crest."""
+    diameter = craters["diameter_m"].to_numpy(float)
+    formed_depth = craters["depth_m"].to_numpy(float)
+    depth = craters["apparent_depth_m"].to_numpy(float)
+    depth = np.where(np.isfinite(depth), depth, formed_depth)
+    truth = np.column_stack([(craters["x_m"].to_numpy(float) - x_west_m) / res_m - 0.5,
+                             (y_north_m - craters["y_m"].to_numpy(float)) / res_m - 0.5, diameter / res_m])
+    visible = (truth[:, 2] >= criteria.min_diameter_px) & (depth / diameter >= criteria.min_apparent_depth_ratio)
+    if criteria.drop_obliterated:
+        visible &= ~craters["obliterated"].to_numpy(bool)
+    return truth, depth / res_m, visible
 
 
 def nac_val_tiles(repo_root: Path) -> list[str]:

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from catalog.atomic import write_text_atomic
-from catalog.detect.eval_sets import (Scene, eval_terrain_scenes, lola_scene, nac_scenes, nac_val_tiles,
+from catalog.atomic import atomic_path, write_text_atomic
+from catalog.detect.eval_sets import (SIM_SEED0, Scene, eval_terrain_scenes, lola_scene, nac_scenes, nac_val_tiles,
                                       sim_scenes)
 from catalog.detect.pipeline import DetectConfig, detect_craters, load_cnn
 from catalog.detect.scoring import ScoredSet, score_scene, summarize
@@ -38,8 +38,9 @@ TARGETS = [
 ]
 
 
-def run_scene(scene: Scene, method: str) -> tuple[ScoredSet, float]:
-    """Detect on one scene and score it; returns the scored set and the detection wall time (s)."""
+def run_scene(scene: Scene, method: str) -> tuple[ScoredSet, dict[str, ScoredSet], float]:
+    """Detect on one scene and score it against ``truth_keep`` and each ``extra_truth_keep`` subset; returns
+    those scored sets and the detection wall time (s)."""
     start = time.perf_counter()
     found = detect_craters(image=scene.image, dem=scene.dem, resolution_m=None if scene.crs else scene.resolution_m,
                            sun_azimuth_deg=scene.sun_azimuth_deg, sun_incidence_deg=scene.sun_incidence_deg,
@@ -53,26 +54,34 @@ def run_scene(scene: Scene, method: str) -> tuple[ScoredSet, float]:
     if scene.metric is not None:
         det, truth = scene.metric(det), scene.metric(truth)
     depth_px = found["depth_m"].to_numpy(float) / scene.resolution_m
-    scored = score_scene(det, found["confidence"].to_numpy(float), truth, scene.truth_keep, det_keep,
-                         det_depth=depth_px, truth_depth=scene.truth_depth_px)
-    return scored, elapsed
+    confidence = found["confidence"].to_numpy(float)
+
+    def score(keep: np.ndarray) -> ScoredSet:
+        return score_scene(det, confidence, truth, keep, det_keep, det_depth=depth_px,
+                           truth_depth=scene.truth_depth_px)
+    return score(scene.truth_keep), {k: score(keep) for k, keep in scene.extra_truth_keep.items()}, elapsed
 
 
 def evaluate_section(scenes: Iterable[Scene], method: str, name: str) -> dict:
-    """Score ``method`` on every scene; the summary adds per-scene F1 and timings."""
-    scored, per_scene = [], []
+    """Score ``method`` on every scene; the summary adds per-scene F1, timings and, under ``truth_sets``, the
+    summary against each of the scenes' ``extra_truth_keep`` subsets."""
+    scored, per_scene, extra = [], [], {}
     for scene in scenes:
-        s, elapsed = run_scene(scene, method)
+        s, others, elapsed = run_scene(scene, method)
         one = summarize([s])
         per_scene.append({"scene": scene.name, "f1": one["f1"], "precision": one["precision"],
                           "recall": one["recall"], "seconds": round(elapsed, 2), **scene.info})
         LOG.info("%s %s: P=%.3f R=%.3f F1=%.3f (%.1f s)", name, scene.name, one["precision"], one["recall"],
                  one["f1"], elapsed)
         scored.append(s)
+        for key, other in others.items():
+            extra.setdefault(key, []).append(other)
     summary = summarize(scored)
     summary["method"] = method
     summary["scenes"] = per_scene
     summary["median_scene_f1"] = float(np.median([p["f1"] for p in per_scene])) if per_scene else None
+    if extra:
+        summary["truth_sets"] = {key: summarize(sets) for key, sets in extra.items()}
     return summary
 
 
@@ -104,6 +113,27 @@ def measure_speed(size_px: int = 2000, repeats: int = 2) -> dict:
                  variants[name]["cpu_s_median"])
     return {"image_px": list(image.shape), **variants["fused"], "variants": variants,
             "load_average_1min": _load_average()}
+
+
+def write_truth_overlay(scene: Scene, path: str | Path, scale: int = 2) -> None:
+    """PNG of ``scene.image`` (upscaled ``scale`` x) with the scored truth circles in green and the truth circles
+    above the size cut that scoring drops (``extra_truth_keep["all"]`` minus ``truth_keep``) in red."""
+    import cv2
+    if scene.image is None:
+        raise ValueError(f"scene {scene.name}: no image to draw on")
+    image = np.asarray(scene.image, float)
+    lo, hi = np.percentile(image, [0.5, 99.5])
+    gray = np.clip((image - lo) / max(hi - lo, 1e-9) * 255.0, 0, 255).astype(np.uint8)
+    canvas = cv2.cvtColor(cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST),
+                          cv2.COLOR_GRAY2BGR)
+    large = scene.extra_truth_keep.get("all", scene.truth_keep)
+    for mask, colour in ((large & ~scene.truth_keep, (0, 0, 255)), (scene.truth_keep, (0, 200, 0))):
+        for col, row, diameter in scene.truth[mask]:
+            centre = (int(round((col + 0.5) * scale)), int(round((row + 0.5) * scale)))
+            cv2.circle(canvas, centre, int(round(0.5 * diameter * scale)), colour, 1, cv2.LINE_AA)
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), canvas):
+            raise ValueError(f"{path}: cannot write the PNG")
 
 
 def _load_average() -> float | None:
@@ -141,18 +171,29 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="fewer scenes (a few minutes)")
     parser.add_argument("--sections", default="sim,nac,lola,eval_terrain,speed",
                         help="comma-separated subset of sim,nac,lola,eval_terrain,speed")
+    parser.add_argument("--sim-seed0", type=int, default=SIM_SEED0,
+                        help=f"first held-out sim seed (default {SIM_SEED0}; seeds below 1000 were used for tuning)")
+    parser.add_argument("--sim-sites", type=int, default=None, help="number of sim sites (default 6, --quick 2)")
+    parser.add_argument("--truth-overlay", default=None, metavar="PNG",
+                        help="also write the first sim site's image with its scored (green) and dropped (red) truth")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("catalog.detect.classical_image").setLevel(logging.WARNING)
     wanted = set(args.sections.split(","))
     n_sim, n_terrain = (2, 3) if args.quick else (6, 10)
+    n_sim = args.sim_sites if args.sim_sites is not None else n_sim
     fused = "fused" if load_cnn()[0] is not None else "classical"
     if fused == "classical":
         LOG.warning("CNN weights absent: 'fused' sections run the classical detectors only")
     report: dict = {"quick": args.quick, "fused_method": fused}
+    if args.truth_overlay:
+        write_truth_overlay(next(sim_scenes(1, seed0=args.sim_seed0)), args.truth_overlay)
+        LOG.info("wrote %s", args.truth_overlay)
     if "sim" in wanted:
-        report["sim_fused_image"] = evaluate_section(sim_scenes(n_sim), fused, "sim")
-        report["sim_fused_image_dtm"] = evaluate_section(sim_scenes(n_sim, with_dtm=True), fused, "sim+dtm")
+        report["sim_seeds"] = [args.sim_seed0, args.sim_seed0 + n_sim - 1]
+        report["sim_fused_image"] = evaluate_section(sim_scenes(n_sim, seed0=args.sim_seed0), fused, "sim")
+        report["sim_fused_image_dtm"] = evaluate_section(sim_scenes(n_sim, with_dtm=True, seed0=args.sim_seed0),
+                                                         fused, "sim+dtm")
     nac_dir = SHARED_DATA / "lro_nac_ce4" / "train"
     if "nac" in wanted and nac_dir.is_dir():
         tiles = nac_val_tiles(REPO_ROOT)
@@ -172,6 +213,8 @@ def main(argv: list[str] | None = None) -> int:
     for name, section in report.items():
         if isinstance(section, dict) and "by_diameter_px" in section:
             print(_format_section(name, section))
+            for key, other in section.get("truth_sets", {}).items():
+                print(_format_section(f"{name} [{key} truth]", {**other, "method": section["method"]}))
     if "speed" in report:
         sp = report["speed"]
         print(f"== speed == {sp['image_px']} px fused: {sp['wall_s_median']:.2f} s wall ({sp['mpx_per_s']:.2f} Mpx/s), "

@@ -104,7 +104,8 @@ def _solo_floor(labels: pd.Series, ran: set[str], config: FusionConfig) -> np.nd
 
 
 def fuse(tables: dict[str, pd.DataFrame], config: FusionConfig = FusionConfig()) -> pd.DataFrame:
-    """Merge per-detector tables (keyed by detector name) into one table with a ``detector`` column.
+    """Merge per-detector tables (keyed by detector name) into one table with a ``detector`` column (the
+    agreeing detectors) and a ``geometry_source`` column (the detector whose circle was taken).
 
     Non-geometry columns (e.g. ``shadow_length_px``) are taken from the first member that has a
     finite value, so measurements survive whichever detector gives the circle.
@@ -114,7 +115,7 @@ def fuse(tables: dict[str, pd.DataFrame], config: FusionConfig = FusionConfig())
         raise ValueError(f"tables: unknown detector names {sorted(unknown)}; expected some of {LABEL_ORDER}")
     frames = [t.assign(detector=name) for name, t in tables.items() if len(t)]
     if not frames:
-        columns = sorted({c for t in tables.values() for c in t.columns} | {"detector"})
+        columns = sorted({c for t in tables.values() for c in t.columns} | {"detector", "geometry_source"})
         return pd.DataFrame(columns=columns)
     all_det = pd.concat(frames, ignore_index=True)
     label_index = {n: i for i, n in enumerate(LABEL_ORDER)}
@@ -146,6 +147,7 @@ def fuse(tables: dict[str, pd.DataFrame], config: FusionConfig = FusionConfig())
                 extra_out[c][gi] = finite[0]
     out["confidence"] = fused_conf
     out["detector"] = labels
+    out["geometry_source"] = [LABEL_ORDER[c] for c in codes[first]]
     for c in extra:
         out[c] = extra_out[c]
     ran = {name for name, t in tables.items() if len(t)}

@@ -21,7 +21,8 @@ from catalog.detect.classical_dem import DemDetectorConfig, detect_dem_craters
 from catalog.detect.classical_image import ImageDetectorConfig, detect_image_craters
 from catalog.detect.fusion import FusionConfig, fuse
 from catalog.detect.grid import MIN_X_SCALE, PixelGrid
-from catalog.detect.measure import MeasureConfig, dtm_depths, shadow_depths
+from catalog.detect.measure import Depths, MeasureConfig, combine_depths, dtm_depths, shadow_depths
+from catalog.detect.rim import ImageRimConfig, fit_image_rims
 from catalog.detect.scale_space import pyramid
 from catalog.detect.shadow_length import measure_shadow_lengths
 
@@ -29,7 +30,9 @@ LOG = logging.getLogger(__name__)
 
 METHODS = ("fused", "cnn", "classical")
 OUTPUT_COLUMNS = ["image_col_px", "image_row_px", "image_diameter_px", "x_m", "y_m", "diameter_m", "depth_m",
-                  "sigma_xy_m", "sigma_diameter_m", "sigma_depth_m", "confidence", "detector"]
+                  "sigma_xy_m", "sigma_diameter_m", "sigma_depth_m", "confidence", "detector", "geometry_source"]
+#: ``geometry_source`` suffix of circles refined by the image rim fit (e.g. "cnn+image_rim")
+IMAGE_RIM_SUFFIX = "+image_rim"
 LONLAT_COLUMNS = ["lon_deg", "lat_deg"]
 
 
@@ -52,6 +55,12 @@ class DetectConfig:
     min_sigma_px: floor of the position and diameter sigmas, pixels (0.3).
     wrap_pad_fraction: global (360-degree) grids are padded by this fraction of their width on
         each side, so craters crossing the date line are whole (0.125).
+    image_rim: rim fit in the image that refines each fused circle (method "fused"); a refined circle's
+        ``geometry_source`` gains "+image_rim". None = no refinement. On sim tuning seeds 10-15 it cut the
+        median diameter error of fused circles from 7.7 % to 3.7 % (F1 on the visible truth 0.725 -> 0.732).
+    image_rim_needs_sun: refine only when the caller gives the sun azimuth (True). On the four NAC tuning
+        tiles (sun estimated from the image) the fitted crests came out ~2 % smaller than the human labels
+        and F1 fell from 0.775 to 0.698, so images without sun metadata keep the detectors' circles.
     """
 
     dem: DemDetectorConfig = field(default_factory=DemDetectorConfig)
@@ -68,6 +77,8 @@ class DetectConfig:
     default_sigma_diameter: float = 0.08
     min_sigma_px: float = 0.3
     wrap_pad_fraction: float = 0.125
+    image_rim: ImageRimConfig | None = field(default_factory=ImageRimConfig)
+    image_rim_needs_sun: bool = True
 
 
 @functools.lru_cache(maxsize=2)
@@ -138,28 +149,42 @@ def _shadow_lengths(fused: pd.DataFrame, image: np.ndarray | None, azimuth: floa
 def _measure_depths(fused: pd.DataFrame, dem: np.ndarray | None, image: np.ndarray | None, grid: PixelGrid,
                     azimuth: float | None, incidence: float | None, incidence_known: bool,
                     config: DetectConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Depth and sigma (pixel units): from the DTM or from the shadow, whichever has the smaller sigma."""
-    depth = np.full(len(fused), np.nan)
-    sigma = np.full(len(fused), np.nan)
+    """Depth and sigma (pixel units): the inverse-variance combination of the DTM and shadow depths where both
+    exist (independent errors: heights against image brightness), else whichever exists."""
+    measured = Depths(np.full(len(fused), np.nan), np.full(len(fused), np.nan))
     if dem is not None and len(fused):
         height, x_scale = _dem_height_px(dem, grid)
         filled = np.where(np.isfinite(height), height, np.nanmedian(height)).astype(np.float32)
         circles = fused[["image_col_px", "image_row_px", "image_diameter_px"]].to_numpy(float)
         measured = dtm_depths(pyramid(filled, 12), circles, config.measure, x_scale=x_scale)
-        depth, sigma = measured.depth_px, measured.sigma_px
     if incidence is not None and len(fused):
         from_shadow = shadow_depths(fused["image_diameter_px"].to_numpy(float),
                                     _shadow_lengths(fused, image, azimuth, config), incidence, incidence_known,
                                     config.measure)
-        use = np.isfinite(from_shadow.depth_px) & ~(sigma <= from_shadow.sigma_px)
-        depth[use], sigma[use] = from_shadow.depth_px[use], from_shadow.sigma_px[use]
-    return depth, sigma
+        measured = combine_depths(measured, from_shadow)
+    return measured.depth_px, measured.sigma_px
+
+
+def _refine_in_image(fused: pd.DataFrame, image: np.ndarray, azimuth: float, config: ImageRimConfig
+                     ) -> pd.DataFrame:
+    """Fused craters with their circle (and its sigmas) replaced by the image rim fit where it was accepted."""
+    circles = fused[["image_col_px", "image_row_px", "image_diameter_px"]].to_numpy(float)
+    fit = fit_image_rims(image, circles, azimuth, config)
+    out = fused.copy()
+    ok = fit.ok
+    out.loc[ok, "image_col_px"], out.loc[ok, "image_row_px"] = fit.col[ok], fit.row[ok]
+    out.loc[ok, "image_diameter_px"] = fit.diameter_px[ok]
+    out.loc[ok, "sigma_xy_px"], out.loc[ok, "sigma_diameter_px"] = fit.sigma_centre_px[ok], fit.sigma_diameter_px[ok]
+    out.loc[ok, "geometry_source"] = out.loc[ok, "geometry_source"].astype(str) + IMAGE_RIM_SUFFIX
+    LOG.debug("image rim fit refined %d of %d circles", int(ok.sum()), len(out))
+    return out
 
 
 def _empty_output(with_lonlat: bool) -> pd.DataFrame:
     columns = OUTPUT_COLUMNS + (LONLAT_COLUMNS if with_lonlat else [])
     out = pd.DataFrame({c: pd.Series(dtype=float) for c in columns})
-    out["detector"] = out["detector"].astype(object)
+    for c in ("detector", "geometry_source"):
+        out[c] = out[c].astype(object)
     return out
 
 
@@ -216,6 +241,10 @@ def detect_craters(image: np.ndarray | None = None, dem: np.ndarray | None = Non
     if len(fused) == 0:
         return _empty_output(with_lonlat)
     fused = fused[fused["confidence"] >= config.min_confidence].reset_index(drop=True)
+    sun_for_rim = sun_azimuth_deg if config.image_rim_needs_sun else azimuth
+    if method == "fused" and image is not None and sun_for_rim is not None and config.image_rim is not None \
+            and len(fused):
+        fused = _refine_in_image(fused, image, sun_for_rim, config.image_rim)
     depth_px, sigma_depth_px = _measure_depths(fused, dem, image, grid, azimuth, incidence,
                                                sun_incidence_deg is not None, config)
     diameter_px = fused["image_diameter_px"].to_numpy(float)
@@ -234,6 +263,7 @@ def detect_craters(image: np.ndarray | None = None, dem: np.ndarray | None = Non
         "diameter_m": diameter_px * res, "depth_m": depth_px * res, "sigma_xy_m": sigma_xy_px * res,
         "sigma_diameter_m": sigma_d_px * res, "sigma_depth_m": sigma_depth_px * res,
         "confidence": fused["confidence"].to_numpy(float), "detector": fused["detector"].astype(object).to_numpy(),
+        "geometry_source": fused["geometry_source"].astype(object).to_numpy(),
     })
     if with_lonlat:
         out["lon_deg"], out["lat_deg"] = grid.to_lonlat(col, row)

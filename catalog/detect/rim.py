@@ -10,7 +10,7 @@ outputs are in level-0 pixels along a column, so the diameter is metric x resolu
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -72,8 +72,9 @@ class RimFit:
 
 
 def _sample_profiles(levels: list[np.ndarray], circles: np.ndarray, config: RimConfig,
-                     x_scale: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Height profiles (k, n_rays, n_samples), the ray radii (k, n_samples) and pixel size (k,), level-0 px."""
+                     x_scale: np.ndarray | None, remove_tilt: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Profiles (k, n_rays, n_samples), the ray radii (k, n_samples) and pixel size (k,), level-0 px; the
+    regional tilt is removed from height profiles (``remove_tilt``)."""
     k = circles.shape[0]
     theta = np.linspace(0.0, 2.0 * np.pi, config.n_rays, endpoint=False)
     frac = np.linspace(0.0, config.r_outer, config.n_samples)
@@ -96,7 +97,7 @@ def _sample_profiles(levels: list[np.ndarray], circles: np.ndarray, config: RimC
                       borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
             for i in range(0, map_x.shape[0], _REMAP_ROWS)])
         profiles[idx] = sampled.reshape(idx.size, config.n_rays, config.n_samples)
-    return _remove_tilt(profiles, theta), radius[:, None] * frac[None, :], 2.0 ** level
+    return (_remove_tilt(profiles, theta) if remove_tilt else profiles), radius[:, None] * frac[None, :], 2.0 ** level
 
 
 def _remove_tilt(profiles: np.ndarray, theta: np.ndarray) -> np.ndarray:
@@ -132,10 +133,11 @@ def _fit_once(levels: list[np.ndarray], circles: np.ndarray, config: RimConfig,
         return _fit_once_unguarded(levels, circles, config, x_scale, window_frac)
 
 
-def _fit_once_unguarded(levels: list[np.ndarray], circles: np.ndarray, config: RimConfig,
-                        x_scale: np.ndarray | None, window_frac: tuple[float, float]) -> RimFit:
-    profiles, rho, pixel = _sample_profiles(levels, circles, config, x_scale)
-    radius0 = circles[:, 2] / 2.0
+def _ray_peaks(profiles: np.ndarray, rho: np.ndarray, radius0: np.ndarray, window_frac: tuple[float, float]
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per ray, the sub-sample radius (level-0 px) and value of the profile maximum in ``window_frac`` x the
+    guessed radius, and whether it is an interior maximum of the window (k, n_rays each)."""
+    n_samples = profiles.shape[2]
     frac = rho / radius0[:, None]
     window = (frac >= window_frac[0]) & (frac <= window_frac[1])
     masked = np.where(window[:, None, :] & np.isfinite(profiles), profiles, -np.inf)
@@ -143,7 +145,7 @@ def _fit_once_unguarded(levels: list[np.ndarray], circles: np.ndarray, config: R
     first, last = np.argmax(window, axis=1), window.shape[1] - 1 - np.argmax(window[:, ::-1], axis=1)
     interior = (peak > first[:, None]) & (peak < last[:, None])
     # parabolic sub-sample refinement of the maximum
-    ip = np.clip(peak, 1, config.n_samples - 2)
+    ip = np.clip(peak, 1, n_samples - 2)
     take = lambda off: np.take_along_axis(profiles, (ip + off)[..., None], axis=2)[..., 0]  # noqa: E731
     left, mid, right = take(-1), take(0), take(1)
     denom = left - 2.0 * mid + right
@@ -151,9 +153,14 @@ def _fit_once_unguarded(levels: list[np.ndarray], circles: np.ndarray, config: R
         offset = np.where(denom < 0, 0.5 * (left - right) / denom, 0.0)
     offset = np.clip(np.nan_to_num(offset), -0.5, 0.5)
     step = rho[:, 1] - rho[:, 0]
-    rim_r = (ip + offset) * step[:, None]
-    valid = interior & np.isfinite(mid)
-    theta = np.linspace(0.0, 2.0 * np.pi, config.n_rays, endpoint=False)
+    return (ip + offset) * step[:, None], mid, interior & np.isfinite(mid)
+
+
+def _robust_circle(rim_r: np.ndarray, valid: np.ndarray, n_rays: int
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Circle through per-ray rim radii (fit, drop outliers, refit): centre offsets (col, row px), radius,
+    inlier weights (k, n_rays) and RMS residual."""
+    theta = np.linspace(0.0, 2.0 * np.pi, n_rays, endpoint=False)
     x, y = rim_r * np.cos(theta), -rim_r * np.sin(theta)  # column / row offsets in ground pixels
     w = valid.astype(float)
     for _ in range(2):  # fit, drop outliers, refit
@@ -163,6 +170,17 @@ def _fit_once_unguarded(levels: list[np.ndarray], circles: np.ndarray, config: R
         w = (valid & (np.abs(resid) <= np.maximum(2.5 * mad, 0.1 * r)[:, None])).astype(float)
     n_used = w.sum(axis=1)
     residual = np.sqrt((w * resid ** 2).sum(axis=1) / np.maximum(n_used, 1.0))
+    return cx, cy, r, w, residual
+
+
+def _fit_once_unguarded(levels: list[np.ndarray], circles: np.ndarray, config: RimConfig,
+                        x_scale: np.ndarray | None, window_frac: tuple[float, float]) -> RimFit:
+    profiles, rho, pixel = _sample_profiles(levels, circles, config, x_scale)
+    radius0 = circles[:, 2] / 2.0
+    frac = rho / radius0[:, None]
+    rim_r, mid, valid = _ray_peaks(profiles, rho, radius0, window_frac)
+    cx, cy, r, w, residual = _robust_circle(rim_r, valid, config.n_rays)
+    n_used = w.sum(axis=1)
     rim_heights = np.where(w > 0, mid, np.nan)
     with np.errstate(all="ignore"):
         rim_height = np.nanmedian(rim_heights, axis=1)
@@ -171,6 +189,7 @@ def _fit_once_unguarded(levels: list[np.ndarray], circles: np.ndarray, config: R
         floor_height = np.nanmin(np.where(frac <= config.floor_radius, radial, np.nan), axis=1)
         rim_spread = np.nanstd(rim_heights, axis=1)
     depth = rim_height - floor_height
+    step = rho[:, 1] - rho[:, 0]
     quant = step * pixel / np.sqrt(12.0)
     sigma_r = np.hypot(residual, quant)
     xs = 1.0 if x_scale is None else np.interp(circles[:, 1], np.arange(x_scale.size), x_scale)
@@ -204,3 +223,129 @@ def fit_rims(height: np.ndarray | list[np.ndarray], circles: np.ndarray, config:
         current[good] = np.column_stack([fit.col, fit.row, fit.diameter_px])[good]
     assert fit is not None
     return RimFit(**{**fit.__dict__, "ok": ok})
+
+
+@dataclass(frozen=True)
+class ImageRimConfig:
+    """Rim fit in a nadir orbital image, from the shading across the crest.
+
+    A rim crest is level, so it is as bright as the level ground around the crater (``flat_annulus``, in
+    radii; median of the ring): along a ray through the sun-facing rim the sun-averted or shadowed inner
+    wall (darker) gives way to the sun-facing outer flank (brighter), along a ray through the far rim the
+    lit inner wall (brighter) to the averted outer flank (darker). So on every ray g = (I - I_level) *
+    sign(cos(ray - sun)) rises through zero at the crest (a cast shadow's tip is a fall). On rounded rims
+    the steepest rise of g lies inside the crest, and under the image blur and the bright fresh interiors
+    the zero crossing lies outside it: each ray's crest is taken midway between the two (on sim tuning
+    seeds 10-15: median diameter bias -5 % for the steepest rise alone, +3.5 % for the crossing alone,
+    -0.5 % for the midpoint). Rays within ``max_sun_angle_deg`` of the sun axis (either way) carry the
+    rim; the others are ignored.
+
+    rim: ray sampling (32 rays out to 1.6 radii) and ``iterations`` (2: each re-centred on the last fit).
+    window: crest search window, fraction of the guessed radius (0.75, 1.3).
+    smooth_sigma_px: Gaussian smoothing of the image (px) before sampling (0.5).
+    flat_annulus: ring (radii) whose median brightness is the level-surface brightness (1.45, 1.6).
+    max_sun_angle_deg: see above (70).
+    min_valid_fraction: share of the sun-axis rays with a crossing needed (0.3).
+    max_residual: largest accepted RMS rim residual, fraction of the radius (0.12).
+    max_change: largest accepted centre shift and relative diameter change per iteration (0.2).
+    min_contrast: smallest accepted median swing of g along the sun-axis rays in the window, in units of the
+        image median (0.1; rejects fits to texture or noise: a flat image with 2 % noise swings ~0.05).
+    (Thresholds chosen on sim tuning seeds 10-15 against the visible truth.)
+    """
+
+    rim: RimConfig = field(default_factory=lambda: RimConfig(r_inner=0.75, r_outer=1.6, iterations=2))
+    window: tuple[float, float] = (0.75, 1.3)
+    smooth_sigma_px: float = 0.5
+    flat_annulus: tuple[float, float] = (1.45, 1.6)
+    max_sun_angle_deg: float = 70.0
+    min_valid_fraction: float = 0.3
+    max_residual: float = 0.12
+    max_change: float = 0.2
+    min_contrast: float = 0.1
+
+
+def _crest_radii(g: np.ndarray, rho: np.ndarray, radius0: np.ndarray, window_frac: tuple[float, float]
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Per ray the crest radius (level-0 px): midway between the steepest rise of ``g`` (k, n_rays,
+    n_samples) in the window and the upward zero crossing nearest to it; and whether there is a crossing."""
+    frac = rho / radius0[:, None]
+    window = (frac[:, :-1] >= window_frac[0]) & (frac[:, 1:] <= window_frac[1])      # (k, n_samples - 1)
+    rise = np.diff(g, axis=2)
+    steepest = np.argmax(np.where(window[:, None, :] & np.isfinite(rise), rise, -np.inf), axis=2)
+    up = (g[..., :-1] <= 0) & (g[..., 1:] > 0) & window[:, None, :]
+    index = np.arange(up.shape[2])
+    distance = np.where(up, np.abs(index[None, None, :] - steepest[..., None]), np.iinfo(np.int32).max)
+    j = np.argmin(distance, axis=2)
+    found = np.take_along_axis(up, j[..., None], axis=2)[..., 0]
+    g0 = np.take_along_axis(g, j[..., None], axis=2)[..., 0]
+    g1 = np.take_along_axis(g, (j + 1)[..., None], axis=2)[..., 0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(found, g0 / (g0 - g1), 0.0)
+    step = rho[:, 1] - rho[:, 0]
+    return 0.5 * (j + np.clip(t, 0.0, 1.0) + steepest + 0.5) * step[:, None], found
+
+
+def fit_image_rims(image: np.ndarray | list[np.ndarray], circles: np.ndarray, sun_azimuth_deg: float,
+                   config: ImageRimConfig = ImageRimConfig()) -> RimFit:
+    """Fit rims around guesses ``circles`` (k, 3: col, row, diameter px) in a nadir ``image`` (any numeric
+    dtype, row 0 = north) lit from ``sun_azimuth_deg`` (clockwise from north, towards the sun); ``image`` may
+    instead be the pyramid of :func:`image_levels`. Each iteration starts from the last accepted fit; ``ok``
+    marks craters with an accepted fit in any iteration (their circle is the last accepted one; the others
+    keep the guess). Depth fields of the result are NaN."""
+    levels = image if isinstance(image, list) else image_levels(image, config)
+    current = np.asarray(circles, float).reshape(-1, 3).copy()
+    ok = np.zeros(len(current), bool)
+    sigma_centre = np.full(len(current), np.nan)
+    sigma_diameter = np.full(len(current), np.nan)
+    fit = None
+    for _ in range(config.rim.iterations):
+        fit = _fit_image_once(levels, current, sun_azimuth_deg, config)
+        good = fit.ok
+        current[good] = np.column_stack([fit.col, fit.row, fit.diameter_px])[good]
+        sigma_centre[good], sigma_diameter[good] = fit.sigma_centre_px[good], fit.sigma_diameter_px[good]
+        ok |= good
+    assert fit is not None
+    return RimFit(**{**fit.__dict__, "col": current[:, 0], "row": current[:, 1], "diameter_px": current[:, 2],
+                     "sigma_centre_px": sigma_centre, "sigma_diameter_px": sigma_diameter, "ok": ok})
+
+
+def _fit_image_once(levels: list[np.ndarray], circles: np.ndarray, sun_azimuth_deg: float,
+                    config: ImageRimConfig) -> RimFit:
+    """One image rim fit around each circle (see :func:`fit_image_rims`)."""
+    rim = config.rim
+    with warnings.catch_warnings():  # rays entirely off the raster give all-NaN slices: handled below
+        warnings.simplefilter("ignore", RuntimeWarning)
+        profiles, rho, pixel = _sample_profiles(levels, circles, rim, None, remove_tilt=False)
+        radius0 = circles[:, 2] / 2.0
+        frac = np.linspace(0.0, rim.r_outer, rim.n_samples)          # sample radii / guessed radius, every crater
+        ring = (frac >= config.flat_annulus[0]) & (frac <= config.flat_annulus[1])
+        level = np.nanmedian(profiles[:, :, ring].reshape(len(circles), rim.n_rays * int(ring.sum())), axis=1)
+        theta = np.linspace(0.0, 2.0 * np.pi, rim.n_rays, endpoint=False)
+        cos_sun = np.cos(theta - np.radians(90.0 - sun_azimuth_deg))   # ray angles: counter-clockwise from east
+        g = (profiles - level[:, None, None]) * np.sign(cos_sun)[None, :, None]
+        rim_r, valid = _crest_radii(g, rho, radius0, config.window)
+        on_axis = np.abs(cos_sun) >= np.cos(np.radians(config.max_sun_angle_deg))
+        valid &= on_axis[None, :] & np.isfinite(level)[:, None]
+        cx, cy, r, w, residual = _robust_circle(rim_r, valid, rim.n_rays)
+        in_window = (frac >= config.window[0]) & (frac <= config.window[1])
+        swing = np.nanmax(g[:, :, in_window], axis=2) - np.nanmin(g[:, :, in_window], axis=2)
+        contrast = np.nanmedian(np.where(on_axis[None, :], swing, np.nan), axis=1)
+    n_used = w.sum(axis=1)
+    valid_fraction = valid.sum(axis=1) / max(int(on_axis.sum()), 1)
+    step = rho[:, 1] - rho[:, 0]
+    sigma_r = np.hypot(residual, step * pixel / np.sqrt(12.0))
+    ok = ((valid_fraction >= config.min_valid_fraction) & (residual <= config.max_residual * radius0)
+          & (np.hypot(cx, cy) <= config.max_change * 2.0 * radius0) & (np.abs(r / radius0 - 1.0) <= config.max_change)
+          & (contrast >= config.min_contrast) & (n_used >= 5) & np.isfinite(r))
+    nan = np.full(len(circles), np.nan)
+    return RimFit(col=circles[:, 0] + cx, row=circles[:, 1] + cy, diameter_px=2.0 * r, rim_height=nan,
+                  floor_height=nan, depth=nan, valid_fraction=valid_fraction, residual_px=residual,
+                  sigma_centre_px=sigma_r * np.sqrt(2.0 / np.maximum(n_used, 1.0)),
+                  sigma_diameter_px=2.0 * sigma_r / np.sqrt(np.maximum(n_used, 1.0)), sigma_depth=nan, ok=ok)
+
+
+def image_levels(image: np.ndarray, config: ImageRimConfig = ImageRimConfig()) -> list[np.ndarray]:
+    """Pyramid of the smoothed image relative to its median (float32), as :func:`fit_image_rims` samples it."""
+    img = np.asarray(image, np.float32)
+    img = img / np.float32(max(float(np.median(img[::4, ::4])), 1e-6))    # a 1/16 sample is enough for the median
+    return pyramid(cv2.GaussianBlur(img, (0, 0), config.smooth_sigma_px), 12)

@@ -35,13 +35,18 @@ HARD_SENSOR = dict(p_detect=0.8, false_per_step=1.0, catalog_sigma_m=1.0)
 
 @dataclass(frozen=True)
 class Scenario:
-    """A named world with its number of runs and the estimator's particle count."""
+    """A named world with its number of runs and the estimator's particle count.
+
+    ``protocol_runs``: also summarise the first this many runs on their own (the seed paper's n = 50), as
+    ``<name>_n<protocol_runs>``; the scenario's own figures use all ``n_runs``.
+    """
 
     name: str
     world: WorldConfig
     n_runs: int
     note: str
     n_particles: int = 5000
+    protocol_runs: int = 0
 
 
 def real_density_world(scc: str, area_side_m: float = 400.0) -> tuple[WorldConfig, str] | None:
@@ -58,7 +63,8 @@ def real_density_world(scc: str, area_side_m: float = 400.0) -> tuple[WorldConfi
 
 def scenarios(quick: bool) -> list[Scenario]:
     """The benchmark's scenarios; ``quick`` shrinks runs and traverses to a smoke test."""
-    s = [Scenario("paper", PAPER, 50, "seed paper: 400 m tile, 100 craters, sigma 3 m / 1 m, 2 % odometry"),
+    s = [Scenario("paper", PAPER, 200, "seed paper: 400 m tile, 100 craters, sigma 3 m / 1 m, 2 % odometry",
+                  protocol_runs=50),
          Scenario("paper_mask25", replace(PAPER, catalog_missing=0.25), 50, "paper, 25 % of craters not in catalog"),
          Scenario("paper_mask50", replace(PAPER, catalog_missing=0.5), 50, "paper, 50 % of craters not in catalog"),
          Scenario("hard", replace(PAPER, catalog_missing=0.5, **HARD_SENSOR), 50,
@@ -74,7 +80,7 @@ def scenarios(quick: bool) -> list[Scenario]:
         if real is not None:
             s.append(Scenario(f"real_{tag}", real[0], 20, f"real density {real[1]}, hard sensor"))
     if quick:
-        s = [replace(x, n_runs=2, world=replace(x.world, length_m=min(x.world.length_m, 60.0)))
+        s = [replace(x, n_runs=2, protocol_runs=0, world=replace(x.world, length_m=min(x.world.length_m, 60.0)))
              for x in s if x.name in ("paper", "hard", "prior30")]
     return s
 
@@ -123,6 +129,12 @@ def targets(res: dict, spd: dict) -> list[dict]:
         return {"target": name, "value": round(float(value), 3), "met": bool(ok)}
 
     out = []
+    if "paper_n50" in sc:
+        p50 = sc["paper_n50"]["pf"]
+        out += [t("paper, first 50 runs (paper protocol): PF median <= 0.45 m", p50["final_err_median_m"],
+                  p50["final_err_median_m"] <= 0.45),
+                t("paper, first 50 runs (paper protocol): PF heading p95 <= 1 deg", p50["heading_err_p95_deg"],
+                  p50["heading_err_p95_deg"] <= 1)]
     if "paper" in sc:
         p = sc["paper"]
         out += [t("paper PF median <= 0.45 m", p["pf"]["final_err_median_m"], p["pf"]["final_err_median_m"] <= 0.45),
@@ -197,6 +209,8 @@ def main(argv: list[str] | None = None) -> int:
                     for i in range(sc.n_runs)]
             res["scenarios"][sc.name] = summarize(runs, sc.world)
             res["configs"][sc.name] = {"note": sc.note, "n_particles": sc.n_particles, **asdict(sc.world)}
+            if 0 < sc.protocol_runs < len(runs):
+                res["scenarios"][f"{sc.name}_n{sc.protocol_runs}"] = summarize(runs[:sc.protocol_runs], sc.world)
             log.info("%s: %d runs in %.0f s", sc.name, sc.n_runs, time.time() - t0)
             if sc.name in ("paper", "hard", "prior150_1km"):
                 loc_plots.error_vs_distance(runs, sc.note, fig_dir / f"loc_error_{sc.name}.png")

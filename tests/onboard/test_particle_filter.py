@@ -83,34 +83,3 @@ def test_tempering_discounts_repeated_catalog_errors():
     assert cfg.tempering(9.0, 0.0) == 1.0  # exact catalog: sightings are independent
     assert cfg.tempering(9.0, 1.0) == pytest.approx(10.0 / 19.0)
     assert cfg.tempering(9.0, 4.0) < cfg.tempering(9.0, 1.0)
-
-
-def test_clutter_fraction_is_learnt_from_the_detections(cmap):
-    """Clean detections drive the clutter term down to its floor; half of them unexplained keep it at the cap."""
-    rng = np.random.default_rng(3)
-    truth = Pose(0.0, 0.0, 0.1)
-    meas = MeasurementConfig()
-    clean = ParticleFilter(cmap, truth, (1.0, 1.0, 0.02), n_particles=2000, seed=3)
-    noisy = ParticleFilter(cmap, truth, (1.0, 1.0, 0.02), n_particles=2000, seed=3)
-    for _ in range(40):
-        det = detections_at(cmap, truth, rng)
-        clean.update(det)
-        fake = np.column_stack([rng.uniform(-40, 40, (len(det), 2)), rng.uniform(2, 20, len(det))])
-        noisy.update(np.vstack([det, fake]))
-    assert clean.clutter_per_m2 < 0.1 * meas.clutter_per_m2
-    assert noisy.clutter_per_m2 == pytest.approx(meas.clutter_max_per_m2)
-    for pf in (clean, noisy):
-        e = pf.estimate()
-        assert np.hypot(e.pose.x - truth.x, e.pose.y - truth.y) < 1.0
-
-
-def test_fixed_clutter_when_adaptation_is_off(cmap):
-    from dataclasses import replace
-
-    from onboard.particle_filter import PFConfig
-    cfg = PFConfig(measurement=replace(MeasurementConfig(), adaptive_clutter=False))
-    rng = np.random.default_rng(4)
-    pf = ParticleFilter(cmap, Pose(0, 0, 0), (1.0, 1.0, 0.02), n_particles=1000, seed=4, config=cfg)
-    for _ in range(20):
-        pf.update(detections_at(cmap, Pose(0, 0, 0), rng))
-    assert pf.clutter_per_m2 == cfg.measurement.clutter_per_m2

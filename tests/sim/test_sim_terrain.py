@@ -114,3 +114,37 @@ def test_fast_path_for_training_tiles():
 def test_bad_parameters_rejected(kwargs, word):
     with pytest.raises(ValueError, match=word):
         TerrainConfig(**kwargs)
+
+
+def test_truth_table_carries_the_apparent_state():
+    terrain = make_terrain(TerrainConfig(size_m=200.0, res_m=0.5), seed=4)
+    c = terrain.craters
+    assert {"apparent_depth_m", "apparent_diameter_m", "rim_overprint_fraction", "obliterated"} <= set(c)
+    assert c.obliterated.dtype == bool and 0.0 < c.obliterated.mean() < 0.5
+    assert c.apparent_depth_m.notna().mean() > 0.95 and c.rim_overprint_fraction.between(0.0, 1.0).all()
+    young = c[(c.age < 0.25) & (c.diameter_m > 8.0) & ~c.obliterated]
+    assert len(young) >= 3
+    # young craters look (nearly) as formed: the profile puts the crest where the truth says
+    assert np.median(young.apparent_depth_m / young.depth_m) == pytest.approx(1.0, abs=0.1)
+    assert np.median(young.apparent_diameter_m / young.diameter_m) == pytest.approx(1.0, abs=0.03)
+
+
+def test_isolated_crater_apparent_state_matches_its_formed_state(flat_config):
+    terrain = make_terrain(flat_config(size_m=100.0, res_m=0.5), seed=0)
+    cid = add_crater(terrain, 0.0, 0.0, 15.0, 0.3)
+    row = terrain.craters.set_index("crater_id").loc[cid]
+    assert row.apparent_depth_m == pytest.approx(row.depth_m, rel=0.02)
+    assert row.apparent_diameter_m == pytest.approx(row.diameter_m, rel=0.01)
+    assert row.rim_overprint_fraction == 0.0 and not row.obliterated
+
+
+def test_younger_larger_crater_obliterates_and_smaller_one_does_not(flat_config):
+    terrain = make_terrain(flat_config(size_m=100.0, res_m=0.5), seed=0)
+    old_small = add_crater(terrain, -20.0, 0.0, 8.0, 0.2)
+    old_large = add_crater(terrain, 20.0, 0.0, 30.0, 0.2)
+    add_crater(terrain, -19.0, 0.0, 16.0, 0.0)      # covers the whole small crater
+    add_crater(terrain, 22.0, 3.0, 6.0, 0.0)        # a small crater on the large crater's floor
+    c = terrain.craters.set_index("crater_id")
+    assert c.loc[old_small, "obliterated"] and c.loc[old_small, "rim_overprint_fraction"] == 1.0
+    assert not c.loc[old_large, "obliterated"] and c.loc[old_large, "rim_overprint_fraction"] == 0.0
+    assert c.loc[old_large, "apparent_depth_m"] > 0.5 * c.loc[old_large, "depth_m"]

@@ -37,7 +37,7 @@ def test_shadow_depth_paraboloid():
     length = 40.0 - tan_e * 40.0 ** 2 / (4 * 8.0)
     depth = shadow_depths(np.array([40.0]), np.array([length]), 80.0)
     assert depth.depth_px[0] == pytest.approx(8.0, rel=1e-6)
-    assert 0 < depth.sigma_px[0] < 2.0
+    assert 0 < depth.sigma_px[0] < 2.5  # the 25 % paraboloid model error dominates
     assert np.isnan(shadow_depths(np.array([40.0]), np.array([0.0]), 80.0).depth_px[0])
 
 

@@ -72,7 +72,7 @@ def test_paraboloid_depth_round_trip():
     measured = measure_shadow_lengths(_scene(circles, np.array([length]), 135.0), circles, 135.0)
     found = shadow_depths(circles[:, 2], measured, incidence)
     assert abs(found.depth_px[0] - depth) / depth < 0.1
-    assert 0.0 < found.sigma_px[0] < 0.2 * depth
+    assert 0.0 < found.sigma_px[0] < 0.3 * depth  # the 25 % paraboloid model error dominates
 
 
 def test_fast_for_a_thousand_craters():

@@ -1,0 +1,42 @@
+"""Evaluation truth of the sim sites: visible-truth selection and the truth overlay picture."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from catalog.detect.eval_sets import Scene, VisibleTruth, sim_truth
+from catalog.detect.evaluate import write_truth_overlay
+
+
+def _craters() -> pd.DataFrame:
+    """Five craters at 0.5 m/px: visible, too small, too shallow, obliterated, and unmeasured (NaN) but deep."""
+    return pd.DataFrame({
+        "x_m": [0.0, 10.0, 20.0, 30.0, 40.0], "y_m": [0.0, 0.0, 0.0, 0.0, 0.0],
+        "diameter_m": [10.0, 4.0, 10.0, 10.0, 10.0], "depth_m": [1.5, 0.6, 0.6, 1.5, 1.2],
+        "apparent_depth_m": [1.4, 0.6, 0.4, 1.5, np.nan], "apparent_diameter_m": [10.2, 4.0, 10.5, 10.0, np.nan],
+        "obliterated": [False, False, False, True, False],
+    })
+
+
+def test_visible_truth_drops_small_shallow_and_obliterated_craters():
+    truth, depth_px, visible = sim_truth(_craters(), x_west_m=-50.0, y_north_m=50.0, res_m=0.5)
+    assert visible.tolist() == [True, False, False, False, True]     # NaN apparent depth: the formed one counts
+    np.testing.assert_allclose(truth[0], [99.5, 99.5, 20.0])          # pixel centres, formed crest diameter
+    np.testing.assert_allclose(depth_px, [2.8, 1.2, 0.8, 3.0, 2.4])              # apparent, else formed
+    _, _, loose = sim_truth(_craters(), -50.0, 50.0, 0.5, VisibleTruth(min_apparent_depth_ratio=0.0,
+                                                                         drop_obliterated=False))
+    assert loose.tolist() == [True, False, True, True, True]
+
+
+def test_truth_overlay_marks_scored_and_dropped_craters(tmp_path):
+    truth, _, visible = sim_truth(_craters(), -50.0, 50.0, 0.5)
+    scene = Scene(name="t", resolution_m=0.5, truth=truth, truth_keep=visible, min_det_px=10.0,
+                  image=np.full((200, 200), 100, np.uint8), extra_truth_keep={"all": truth[:, 2] >= 10.0})
+    path = tmp_path / "overlay.png"
+    write_truth_overlay(scene, path, scale=1)
+    png = cv2.imread(str(path))
+    assert png.shape == (200, 200, 3)
+    # crater 0 (scored) is drawn green, crater 2 (too shallow, dropped) red; each circle passes 10 px left of it
+    assert png[100, 90, 1] > 150 > png[100, 90, 2]
+    assert png[100, 130, 2] > 150 > png[100, 130, 1]

@@ -1,0 +1,69 @@
+"""Fused-circle refinement by the image rim fit, and the geometry provenance it leaves."""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from catalog.detect.fusion import fuse
+from catalog.detect.pipeline import IMAGE_RIM_SUFFIX, DetectConfig, detect_craters
+from catalog.detect.rim import fit_image_rims
+from sim.orbital import orbital_image
+from sim.sfd import SizeFrequency
+from sim.terrain import TerrainConfig, add_crater, make_terrain
+
+RES = 0.5
+
+
+def _one_crater_image(diameter_m: float, degradation: float, azimuth: float, incidence: float):
+    config = TerrainConfig(size_m=100.0, res_m=RES, sfd=SizeFrequency(n_ref_per_km2=1e-9), roughness_m=0.0,
+                           albedo_variation=0.0, boulder_density_per_km2=0.0)
+    terrain = make_terrain(config, seed=0)
+    add_crater(terrain, 3.0, -2.0, diameter_m, degradation)
+    image, _ = orbital_image(terrain, RES, azimuth, incidence, seed=1)
+    col, row = terrain.map_to_pixel(3.0, -2.0)
+    return image, float(col), float(row), diameter_m / RES
+
+
+@pytest.mark.parametrize("degradation, azimuth, incidence", [(0.1, 135.0, 60.0), (0.7, 250.0, 75.0)])
+def test_image_rim_fit_recovers_a_crater_from_a_poor_guess(degradation, azimuth, incidence):
+    image, col, row, d_px = _one_crater_image(16.0, degradation, azimuth, incidence)
+    guess = np.array([[col + 1.5, row - 1.0, 0.88 * d_px]])
+    fit = fit_image_rims(image, guess, azimuth)
+    assert fit.ok[0]
+    assert fit.diameter_px[0] == pytest.approx(d_px, rel=0.06)     # the guess is 12 % small
+    assert np.hypot(fit.col[0] - col, fit.row[0] - row) < 0.05 * d_px
+    assert 0 < fit.sigma_diameter_px[0] < 0.1 * d_px
+
+
+def test_image_rim_fit_rejects_a_featureless_image():
+    rng = np.random.default_rng(0)
+    image = (120 + rng.normal(0, 1, (120, 120))).astype(np.float32)
+    fit = fit_image_rims(image, np.array([[60.0, 60.0, 30.0]]), 45.0)
+    assert not fit.ok[0]
+    assert len(fit_image_rims(image, np.zeros((0, 3)), 45.0).ok) == 0
+
+
+def test_fusion_records_which_detector_gave_the_circle():
+    cnn = pd.DataFrame({"image_col_px": [10.0], "image_row_px": [10.0], "image_diameter_px": [20.0],
+                        "confidence": [0.9]})
+    dem = pd.DataFrame({"image_col_px": [11.0, 300.0], "image_row_px": [10.0, 300.0],
+                        "image_diameter_px": [21.0, 30.0], "confidence": [0.6, 0.9]})
+    out = fuse({"cnn": cnn, "dem": dem}).set_index("detector")
+    assert out.loc["cnn+dem", "geometry_source"] == "cnn" and out.loc["dem", "geometry_source"] == "dem"
+
+
+def test_detect_refines_fused_circles_only_with_the_sun_given():
+    image, col, row, d_px = _one_crater_image(20.0, 0.2, 135.0, 65.0)
+    sun = {"sun_azimuth_deg": 135.0, "sun_incidence_deg": 65.0}
+    given = detect_craters(image=image, resolution_m=RES, **sun)
+    unrefined = detect_craters(image=image, resolution_m=RES, config=DetectConfig(image_rim=None), **sun)
+    estimated = detect_craters(image=image, resolution_m=RES)
+    assert given["geometry_source"].str.endswith(IMAGE_RIM_SUFFIX).any()
+    assert not estimated["geometry_source"].str.endswith(IMAGE_RIM_SUFFIX).any()
+    assert not unrefined["geometry_source"].str.endswith(IMAGE_RIM_SUFFIX).any()
+
+    def error(found: pd.DataFrame) -> float:
+        best = found.iloc[np.argmin(np.hypot(found.image_col_px - col, found.image_row_px - row))]
+        return abs(best.image_diameter_px / d_px - 1.0)
+    assert error(given) < 0.5 * error(unrefined)

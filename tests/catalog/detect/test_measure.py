@@ -1,0 +1,53 @@
+"""Depth measurements: DTM depth selection (rim-to-floor / model fit), shadow sigmas, their combination."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from catalog.detect.depth_fit import DepthFitConfig
+from catalog.detect.measure import Depths, MeasureConfig, combine_depths, dtm_depths, shadow_depths
+
+
+def _bowl(shape, col, row, diameter, depth):
+    rows, cols = np.mgrid[0:shape[0], 0:shape[1]].astype(float)
+    rho = np.hypot(cols - col, rows - row) / (diameter / 2.0)
+    rim = 0.2 * depth
+    return np.where(rho <= 1.0, rim - depth * (1.0 - rho ** 2), rim * np.clip(rho, 1.0, None) ** -3.0)
+
+
+def test_dtm_depths_fit_unresolved_craters_and_read_resolved_ones():
+    dtm = _bowl((300, 300), 70.0, 70.0, 14.0, 2.1) + _bowl((300, 300), 190.0, 190.0, 120.0, 18.0)
+    dtm = cv2.GaussianBlur(dtm.astype(np.float32), (0, 0), 2.5)
+    circles = np.array([[70.0, 70.0, 14.0], [190.0, 190.0, 120.0]])
+    config = MeasureConfig(depth_fit=DepthFitConfig(psf_sigma_px=2.5))
+    out = dtm_depths(dtm, circles, config)
+    assert list(out.source) == ["model", "rim"]  # R = 7 px < 2.5 / 0.12; R = 60 px resolved
+    np.testing.assert_allclose(out.depth_px, [2.1, 18.0], rtol=0.08)
+    assert np.all(out.sigma_px > 0)
+    empty = dtm_depths(dtm, np.zeros((0, 3)), config)
+    assert empty.depth_px.shape == empty.source.shape == (0,)
+
+
+def test_shadow_sigma_includes_the_model_error():
+    diameter, incidence, depth = np.array([40.0]), 80.0, 8.0
+    length = diameter - np.tan(np.radians(10.0)) * diameter ** 2 / (4.0 * depth)
+    plain = shadow_depths(diameter, length, incidence, config=MeasureConfig(shadow_model_sigma_fraction=0.0))
+    with_model = shadow_depths(diameter, length, incidence, config=MeasureConfig(shadow_model_sigma_fraction=0.2))
+    assert with_model.depth_px[0] == pytest.approx(depth)
+    assert with_model.sigma_px[0] == pytest.approx(np.hypot(plain.sigma_px[0], 0.2 * depth))
+    assert list(with_model.source) == ["shadow"]
+
+
+def test_combine_depths_inverse_variance():
+    nan = np.nan
+    dtm = Depths(np.array([10.0, 4.0, nan, nan]), np.array([1.0, 1.0, nan, nan]),
+                 np.array(["model", "rim", "", ""], object))
+    shadow = Depths(np.array([12.0, nan, 6.0, nan]), np.array([2.0, nan, 0.5, nan]),
+                    np.array(["shadow", "", "shadow", ""], object))
+    out = combine_depths(dtm, shadow)
+    assert out.depth_px[0] == pytest.approx((10.0 / 1.0 + 12.0 / 4.0) / (1.0 + 0.25))
+    assert out.sigma_px[0] == pytest.approx(1.0 / np.sqrt(1.25))
+    np.testing.assert_array_equal(out.depth_px[1:3], [4.0, 6.0])
+    assert np.isnan(out.depth_px[3]) and np.isnan(out.sigma_px[3])
+    assert list(out.source) == ["combined", "rim", "shadow", ""]
