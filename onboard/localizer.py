@@ -1,11 +1,22 @@
 """One onboard localization cycle: odometry + a lidar scan or stereo pair -> craters -> pose estimate.
 
-``Localizer`` owns the catalog window (read from the GeoParquet tiles around the current estimate and reloaded
-as the rover nears its edge), the crater detector (prior-guided by the loaded catalog and the predicted pose)
-and one estimator (particle filter or parametric matcher).
+``Localizer`` owns the catalog window (the GeoParquet tiles around the current estimate, held in a
+``onboard.tiles.TileCache`` and swapped as the rover nears the window edge), the crater detector (prior-guided by
+the loaded catalog and the predicted pose) and one estimator (particle filter or parametric matcher). Between
+detector and estimator it
+
+- gates the detections: one that no catalog crater of compatible diameter can explain within the predicted pose
+  uncertainty (``GateConfig``) is dropped, so false alarms and craters missing from the catalog cannot pull a
+  tracking estimator onto a wrong crater;
+- feeds the particle filter one group of detections of similar position sigma at a time (the filter scores a set
+  of detections with one kernel width, so far stereo detections would otherwise count as much as near ones);
+- re-starts the estimator from a wide prior (a global constellation search) when the gate has rejected every
+  detection of several consecutive scans: the estimate then no longer explains what the rover sees
+  (``RecoveryConfig``).
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import time
@@ -21,14 +32,50 @@ from onboard.detect.prior_guided import CatalogPrior
 from onboard.detect.stereo import StereoDetectorConfig, detect_stereo
 from onboard.detect.types import CraterDetections
 from onboard.estimate import Estimate, check_finite
-from onboard.geometry import Pose
-from onboard.parametric import ParametricLocalizer
-from onboard.particle_filter import ParticleFilter
+from onboard.geometry import Pose, rover_to_map
+from onboard.parametric import ParametricConfig, ParametricLocalizer
+from onboard.particle_filter import ParticleFilter, PFConfig
+from onboard.tiles import TileCache, TileCatalog
 
 log = logging.getLogger(__name__)
 
 Sensor = Literal["lidar", "stereo"]
 EstimatorName = Literal["pf", "parametric"]
+
+
+@dataclass(frozen=True)
+class GateConfig:
+    """Association gate between detections and the loaded catalog, applied while the estimator tracks.
+
+    A detection at rover range r (m) passes when a catalog crater lies within
+    n_sigma * sqrt(s_pos^2 + s_det^2 + s_cat^2 + (r * s_heading)^2) + floor_m of its predicted map position
+    (s_pos: largest position 1-sigma of the prediction, s_det: the detection's sigma, default_sigma_m when
+    unknown; s_cat: the catalog crater's sigma; s_heading: heading 1-sigma in rad) and the detected and catalog
+    diameters differ by less than the factor diameter_ratio.
+    """
+
+    enabled: bool = True
+    n_sigma: float = 3.0
+    floor_m: float = 1.0
+    diameter_ratio: float = 1.6
+    default_sigma_m: float = 0.5
+
+
+@dataclass(frozen=True)
+class RecoveryConfig:
+    """Re-start of an estimator whose tracking has silently failed.
+
+    When the gate rejects every detection of ``max_rejected_scans`` consecutive scans that each had at least
+    ``min_detections`` detections, the estimator is re-created around its current estimate with the 1-sigma
+    prior ``reinit_sigma_m`` / ``reinit_sigma_deg`` (wider than the estimators' local limits, so they run the
+    global constellation search and report "lost" until it accepts a fix).
+    """
+
+    enabled: bool = True
+    min_detections: int = 2
+    max_rejected_scans: int = 3
+    reinit_sigma_m: float = 25.0
+    reinit_sigma_deg: float = 15.0
 
 
 @dataclass(frozen=True)
@@ -41,7 +88,18 @@ class LocalizerConfig:
     prior_guided: fit the predicted catalog craters before the blind search.
     guide_max_sigma_m: prior guidance is used only while the position 1-sigma is below this (m).
     min_confidence: detections below this confidence are not passed to the estimator.
-    n_particles, odometry_noise, seed: estimator settings (see ``onboard.ParticleFilter``).
+    odometry_noise: 1-sigma odometry translation error as a fraction of the distance driven.
+    heading_noise_deg_per_m: 1-sigma odometry heading error per metre driven (deg/m); the rover's odometry spec,
+        0.2 deg/m as the simulator's wheel odometry (``sim.traverse.TraverseConfig``).
+    sigma_group_ratio: the particle filter gets the detections in groups whose position sigmas lie within this
+        factor of each other (one update per group).
+    n_particles, seed: particle filter settings (see ``onboard.ParticleFilter``).
+    pf, parametric: the estimators' own settings; their ``heading_noise_per_m`` is replaced by
+        ``heading_noise_deg_per_m`` so that both use the one odometry model above. The parametric crater
+        Gaussians are 0.15 x radius wide, not the paper's radius / 2: that is 2-4 m for 5-15 m craters, several
+        times the measured detection + catalog error (~0.6 m), so matches barely moved a 2 m prior and blind
+        detections of craters missing from the catalog pulled it off (0.15 chosen on drive seeds 11-13).
+    gate, recovery: detection gating and lost-track recovery (see their classes).
     lidar, stereo: detector settings.
     """
 
@@ -51,9 +109,15 @@ class LocalizerConfig:
     prior_guided: bool = True
     guide_max_sigma_m: float = 3.0
     min_confidence: float = 0.0
-    n_particles: int = 3000
     odometry_noise: float = 0.02
+    heading_noise_deg_per_m: float = 0.2
+    sigma_group_ratio: float = 2.0
+    n_particles: int = 3000
     seed: int = 0
+    pf: PFConfig = field(default_factory=PFConfig)
+    parametric: ParametricConfig = field(default_factory=lambda: ParametricConfig(shape_scale=0.15))
+    gate: GateConfig = field(default_factory=GateConfig)
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     lidar: LidarDetectorConfig = field(default_factory=LidarDetectorConfig)
     stereo: StereoDetectorConfig = field(default_factory=StereoDetectorConfig)
 
@@ -62,18 +126,64 @@ class LocalizerConfig:
             raise ValueError(f"estimator: expected 'pf' or 'parametric', got {self.estimator!r}")
         if not 0 < self.reload_margin_m < self.window_half_m:
             raise ValueError("reload_margin_m: must be in (0, window_half_m)")
+        if not (self.odometry_noise >= 0 and self.heading_noise_deg_per_m >= 0):
+            raise ValueError("odometry_noise, heading_noise_deg_per_m: must be >= 0")
+        if not self.sigma_group_ratio > 1:
+            raise ValueError(f"sigma_group_ratio: must be > 1, got {self.sigma_group_ratio}")
 
 
 @dataclass(frozen=True)
 class CycleResult:
-    """Output of one cycle: the pose estimate, the detections used (rover frame), the cycle cost (ms of CPU time of
-    this process for detection + estimator update: the cost on one core, unaffected by other load on the machine)
-    and whether the catalog window was reloaded in this cycle."""
+    """Output of one cycle: the pose estimate, the detections found (rover frame) and which of them passed the
+    gate into the estimator (``used``, bool per detection), the cycle cost (ms of CPU time of this process for
+    detection + estimator update: the cost on one core, unaffected by other load on the machine), whether the
+    catalog window was reloaded and whether the estimator was re-started (lost-track recovery) in this cycle."""
 
     estimate: Estimate
     detections: CraterDetections
+    used: np.ndarray
     cycle_ms: float
     window_reloaded: bool
+    recovered: bool = False
+
+
+def gate_detections(dets: CraterDetections, predicted: Estimate, cmap: CraterMap, gate: GateConfig) -> np.ndarray:
+    """Bool mask of the detections (rover frame) that a catalog crater of ``cmap`` can explain from the predicted
+    pose and its covariance (see ``GateConfig``); all False when the map is empty."""
+    keep = np.zeros(len(dets), dtype=bool)
+    if not len(dets) or not len(cmap):
+        return keep
+    rover_xy = np.column_stack([dets.x_forward_m, dets.y_left_m])
+    map_xy = rover_to_map(predicted.pose, rover_xy)
+    s_det = np.where(np.isfinite(dets.sigma_m), dets.sigma_m, gate.default_sigma_m)
+    s_head = float(np.sqrt(max(predicted.cov[2, 2], 0.0)))
+    spread2 = predicted.position_std_m**2 + s_det**2 + (np.hypot(rover_xy[:, 0], rover_xy[:, 1]) * s_head) ** 2
+    s_cat_max = float(cmap.sigma.max())
+    for i, (p, d) in enumerate(zip(map_xy, dets.diameter_m)):
+        idx = cmap.query_radius(p[0], p[1], gate.n_sigma * np.sqrt(spread2[i] + s_cat_max**2) + gate.floor_m)
+        if not len(idx):
+            continue
+        radius = gate.n_sigma * np.sqrt(spread2[i] + cmap.sigma[idx] ** 2) + gate.floor_m
+        close = np.hypot(cmap.x[idx] - p[0], cmap.y[idx] - p[1]) <= radius
+        ratio = np.maximum(cmap.diameter[idx] / d, d / cmap.diameter[idx])
+        keep[i] = bool(np.any(close & (ratio < gate.diameter_ratio)))
+    return keep
+
+
+def sigma_groups(sigma: np.ndarray, ratio: float) -> list[np.ndarray]:
+    """Index groups of ``sigma`` (m; NaN = unknown, its own group) whose values lie within the factor ``ratio``
+    of the group's smallest, smallest sigmas first."""
+    order = np.argsort(sigma)               # NaN last
+    groups: list[list[int]] = []
+    start = np.nan
+    for i in order:
+        s = sigma[i]
+        if groups and ((np.isnan(s) and np.isnan(start)) or s < start * ratio):
+            groups[-1].append(int(i))
+        else:
+            groups.append([int(i)])
+            start = s
+    return [np.array(g) for g in groups]
 
 
 class Localizer:
@@ -85,21 +195,23 @@ class Localizer:
 
     def __init__(self, catalog_dir: str | os.PathLike, prior: Pose, prior_sigma: tuple[float, float, float],
                  config: LocalizerConfig = LocalizerConfig()) -> None:
-        manifest = os.path.join(os.fspath(catalog_dir), "manifest.json")
-        if not os.path.isfile(manifest):
-            raise FileNotFoundError(f"{manifest}: catalog manifest not found")
         self.catalog_dir = os.fspath(catalog_dir)
         self.config = config
+        self.tiles = TileCache(TileCatalog(self.catalog_dir))
         self.window: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self.cmap = self._load_window(prior.x, prior.y)
         self.estimator = self._make_estimator(prior, prior_sigma)
+        self._rejected_scans = 0
 
     # -- catalog window -----------------------------------------------------------------------------------------
     def _load_window(self, x: float, y: float) -> CraterMap:
         h = self.config.window_half_m
         self.window = (x - h, y - h, x + h, y + h)
-        cmap = CraterMap.from_parquet(self.catalog_dir, self.window)
-        log.info("catalog window around (%.0f, %.0f): %d craters", x, y, len(cmap))
+        cols = self.tiles.window(self.window)
+        cmap = CraterMap(x=cols["x"], y=cols["y"], diameter=cols["diameter"], depth=cols["depth"],
+                         sigma=cols["sigma"], ids=cols["ids"])
+        log.info("catalog window around (%.0f, %.0f): %d craters from tiles %s", x, y, len(cmap),
+                 ",".join(self.tiles.tile_ids))
         return cmap
 
     def _needs_reload(self, pose: Pose) -> bool:
@@ -110,25 +222,67 @@ class Localizer:
     def _make_estimator(self, prior: Pose, prior_sigma: tuple[float, float, float]
                         ) -> ParticleFilter | ParametricLocalizer:
         cfg = self.config
+        heading_per_m = float(np.radians(cfg.heading_noise_deg_per_m))
         if cfg.estimator == "pf":
             return ParticleFilter(self.cmap, prior=prior, prior_sigma=prior_sigma, n_particles=cfg.n_particles,
-                                  odometry_noise=cfg.odometry_noise, seed=cfg.seed)
-        return ParametricLocalizer(self.cmap, prior=prior, prior_sigma=prior_sigma, odometry_noise=cfg.odometry_noise)
+                                  odometry_noise=cfg.odometry_noise, seed=cfg.seed,
+                                  config=dataclasses.replace(cfg.pf, heading_noise_per_m=heading_per_m))
+        return ParametricLocalizer(self.cmap, prior=prior, prior_sigma=prior_sigma, odometry_noise=cfg.odometry_noise,
+                                   config=dataclasses.replace(cfg.parametric, heading_noise_per_m=heading_per_m))
 
     def _reload(self, est: Estimate) -> None:
-        """Load the window around ``est`` and hand it to the estimator (re-seeded from ``est`` when the estimator
-        cannot swap its map)."""
+        """Load the window around ``est`` and hand it to the estimator."""
         self.cmap = self._load_window(est.pose.x, est.pose.y)
-        if hasattr(self.estimator, "set_map"):
-            self.estimator.set_map(self.cmap)
-            return
-        sig = np.sqrt(np.maximum(np.diag(est.cov), [1e-4, 1e-4, 1e-6]))
-        self.estimator = self._make_estimator(est.pose, (float(sig[0]), float(sig[1]), float(sig[2])))
+        self.estimator.set_map(self.cmap)
+
+    def _restart_wide(self, est: Estimate) -> None:
+        """Lost-track recovery: a new estimator around ``est`` with the wide recovery prior (global search)."""
+        rec = self.config.recovery
+        log.warning("tracking lost near (%.1f, %.1f): %d scans unexplained, restarting with a %.0f m prior",
+                    est.pose.x, est.pose.y, self._rejected_scans, rec.reinit_sigma_m)
+        self.estimator = self._make_estimator(est.pose, (rec.reinit_sigma_m, rec.reinit_sigma_m,
+                                                         float(np.radians(rec.reinit_sigma_deg))))
+        self._rejected_scans = 0
 
     # -- one cycle ------------------------------------------------------------------------------------------------
     def estimate(self) -> Estimate:
         """The current pose estimate."""
         return self.estimator.estimate()
+
+    def _detect(self, predicted: Estimate, scan: np.ndarray | None,
+                stereo: tuple[np.ndarray, np.ndarray, Mapping[str, Any]] | None) -> CraterDetections:
+        """Crater detections of this frame, prior-guided while the prediction is tight enough."""
+        prior = None
+        if self.config.prior_guided and predicted.status == "tracking" \
+                and predicted.position_std_m <= self.config.guide_max_sigma_m and len(self.cmap):
+            prior = CatalogPrior(self.cmap, predicted.pose, predicted.position_std_m)
+        if scan is not None:
+            dets = detect_lidar(scan, self.config.lidar, prior)
+        elif stereo is not None:
+            dets = detect_stereo(stereo[0], stereo[1], stereo[2], self.config.stereo, prior)
+        else:
+            dets = CraterDetections()
+        return dets.select(dets.confidence >= self.config.min_confidence)
+
+    def _fuse(self, dets: CraterDetections, predicted: Estimate) -> tuple[np.ndarray, bool]:
+        """Gate ``dets`` against the catalog, update the estimator; returns (used mask, recovered)."""
+        cfg = self.config
+        tracking = predicted.status == "tracking"
+        used = (gate_detections(dets, predicted, self.cmap, cfg.gate) if cfg.gate.enabled and tracking
+                else np.ones(len(dets), dtype=bool))
+        if cfg.recovery.enabled and tracking and len(dets) >= cfg.recovery.min_detections:
+            self._rejected_scans = 0 if used.any() else self._rejected_scans + 1
+            if self._rejected_scans >= cfg.recovery.max_rejected_scans:
+                self._restart_wide(predicted)
+                self.estimator.update(dets.as_array())
+                return np.ones(len(dets), dtype=bool), True
+        det = dets.select(used).as_array()
+        if cfg.estimator == "pf" and len(det):
+            for group in sigma_groups(det[:, 3], cfg.sigma_group_ratio):
+                self.estimator.update(det[group])
+        else:
+            self.estimator.update(det)
+        return used, False
 
     def step(self, odometry: tuple[float, float, float], scan: np.ndarray | None = None,
              stereo: tuple[np.ndarray, np.ndarray, Mapping[str, Any]] | None = None) -> CycleResult:
@@ -148,18 +302,7 @@ class Localizer:
         reloaded = self._needs_reload(predicted.pose)
         if reloaded:
             self._reload(predicted)
-        prior = None
-        if self.config.prior_guided and predicted.status == "tracking" \
-                and predicted.position_std_m <= self.config.guide_max_sigma_m and len(self.cmap):
-            prior = CatalogPrior(self.cmap, predicted.pose, predicted.position_std_m)
-        if scan is not None:
-            dets = detect_lidar(scan, self.config.lidar, prior)
-        elif stereo is not None:
-            dets = detect_stereo(stereo[0], stereo[1], stereo[2], self.config.stereo, prior)
-        else:
-            dets = CraterDetections()
-        dets = dets.select(dets.confidence >= self.config.min_confidence)
-        self.estimator.update(dets.as_array())
-        est = self.estimator.estimate()
-        return CycleResult(estimate=est, detections=dets, cycle_ms=1e3 * (time.process_time() - t0),
-                           window_reloaded=reloaded)
+        dets = self._detect(predicted, scan, stereo)
+        used, recovered = self._fuse(dets, predicted)
+        return CycleResult(estimate=self.estimator.estimate(), detections=dets, used=used,
+                           cycle_ms=1e3 * (time.process_time() - t0), window_reloaded=reloaded, recovered=recovered)

@@ -6,7 +6,8 @@ Coordinates are metres in the site's projected CRS (x east, y north).
 
 Typical use while the rover drives: keep one :class:`TileCatalog`, ask it which tiles cover the
 area around the rover (:meth:`TileCatalog.tiles_for_bbox`) and load new ones with
-:meth:`TileCatalog.read_tile` as they come into range.
+:meth:`TileCatalog.read_tile` as they come into range; :class:`TileCache` does that bookkeeping (it holds the
+tiles around the rover and reads only the ones that come into range).
 """
 from __future__ import annotations
 
@@ -202,3 +203,36 @@ def read_craters(catalog_dir: str | Path, bbox: Sequence[float] | None = None) -
     tiles that intersect ``bbox`` (all tiles when None). See :class:`TileCatalog` for error handling.
     """
     return TileCatalog(catalog_dir).read(bbox)
+
+
+class TileCache:
+    """The tiles around a moving rover, kept in memory: :meth:`window` reads only tiles not already held and
+    drops those that left the window, so a reload while driving reads one row or column of tiles, not all.
+
+    ``catalog`` is an open :class:`TileCatalog`; :attr:`reads` counts tile files read so far (a missing tile
+    counts once: it is held as an empty result until it leaves the window).
+    """
+
+    def __init__(self, catalog: TileCatalog) -> None:
+        self.catalog = catalog
+        self._held: dict[str, Craters] = {}
+        self.reads = 0
+
+    @property
+    def tile_ids(self) -> list[str]:
+        """Ids of the tiles held now, sorted."""
+        return sorted(self._held)
+
+    def window(self, bbox: Sequence[float]) -> Craters:
+        """Craters whose centre lies in ``bbox`` (xmin, ymin, xmax, ymax metres, closed), from held tiles plus
+        the overlapping tiles not yet held; tiles outside ``bbox`` are released."""
+        box = check_bbox(bbox)
+        entries = self.catalog.tiles_for_bbox(box)
+        wanted = {t.tile_id for t in entries}
+        for tile_id in set(self._held) - wanted:
+            del self._held[tile_id]
+        for entry in entries:
+            if entry.tile_id not in self._held:
+                self._held[entry.tile_id] = self.catalog.read_tile(entry)
+                self.reads += 1
+        return select_bbox(concat_craters(self._held[t.tile_id] for t in entries), box)

@@ -5,8 +5,15 @@ and stereo pairs under ``build/NAME/traverse/sim``. For every sensor (lidar, ste
 parametric matcher) the onboard ``Localizer`` then replays the log: odometry + sensor frame -> crater detection ->
 matching against the catalog that the ground pipeline built (``build/NAME/catalog``; never the simulator's truth)
 -> pose. Writes ``summary.json`` (per sensor and localizer: median and 3-sigma position error, 3-sigma heading
-error, dead-reckoning final error, distance, median cycle CPU time), ``traverse.png`` and ``error_vs_distance.png``.
-Dead reckoning integrates the same odometry from the same initial belief as the localizers.
+error, dead-reckoning final error, distance, median cycle CPU time, and the diagnostics below), ``traverse.png`` and
+``error_vs_distance.png``. Dead reckoning integrates the same odometry from the same initial belief as the
+localizers; the localizers are given the simulator's odometry noise model (their motion model matches the drive).
+
+Diagnostics: ``*_after_fix`` = the same percentiles from the first step whose own heading 1-sigma fell below half
+the prior's (``fix_step``); ``heading_bound_3sigma_median_deg`` = the median over steps of 3x the posterior
+Cramer-Rao bound of heading (``onboard.crb.PosteriorCRB`` on the true poses, with the odometry model and the
+catalog craters that the used detections matched, at their reported sigmas): what the detections and odometry
+allow at best.
 """
 from __future__ import annotations
 
@@ -27,9 +34,11 @@ from tqdm import tqdm
 
 from catalog.atomic import atomic_path, write_text_atomic
 from onboard import Pose
+from onboard.crb import PosteriorCRB
 from onboard.detect import LidarDetectorConfig
-from onboard.geometry import compose, wrap_angle
-from onboard.localizer import Localizer, LocalizerConfig
+from onboard.geometry import compose, rover_to_map, wrap_angle
+from onboard.localizer import GateConfig, Localizer, LocalizerConfig
+from onboard.motion import MotionNoise
 from onboard.tiles import read_craters
 from pipelines.cli import configure_logging, run_job
 
@@ -55,8 +64,11 @@ class TraverseRunConfig:
     start: (x_m, y_m, heading_deg) of the drive in the map frame; None = the simulator's default (near the centre).
     course_deg: when set, every step heads along this course (CCW from east) +- turn_sigma_deg, e.g. a straight
         drive past chosen craters; None = a random walk.
+    waypoints: when set, the drive heads for these (x_m, y_m) points in turn (course_deg is then ignored).
     margin_m: the simulated rover turns back towards the centre this far inside the site edge (its sensors
         should not look past the end of the simulated terrain and catalog).
+    odometry_drift / heading_noise_deg_per_m: the simulated odometry's 1-sigma errors (fraction of the distance;
+        deg per metre driven), also the localizers' motion model.
     """
 
     steps: int = 30
@@ -69,7 +81,10 @@ class TraverseRunConfig:
     localizers: tuple[str, ...] = LOCALIZERS
     start: tuple[float, float, float] | None = None
     course_deg: float | None = None
+    waypoints: tuple[tuple[float, float], ...] | None = None
     margin_m: float = 10.0
+    odometry_drift: float = 0.02
+    heading_noise_deg_per_m: float = 0.2
 
     def __post_init__(self) -> None:
         if set(self.sensors) - set(SENSORS) or set(self.localizers) - set(LOCALIZERS):
@@ -85,8 +100,9 @@ def simulate_drive(site_dir: Path, out_dir: Path, config: TraverseRunConfig) -> 
 
     lidar = LidarConfig(mount_height_m=LidarDetectorConfig().sensor_height_m)   # the mast the detector expects
     sim_cfg = TraverseConfig(steps=config.steps, step_m=config.step_m, turn_sigma_deg=config.turn_sigma_deg,
-                             course_deg=config.course_deg, start=config.start, margin_m=config.margin_m,
-                             lidar=lidar)
+                             course_deg=config.course_deg, waypoints=config.waypoints, start=config.start,
+                             margin_m=config.margin_m, odometry_drift=config.odometry_drift,
+                             heading_noise_deg_per_m=config.heading_noise_deg_per_m, lidar=lidar)
     return write_traverse(site_dir, out_dir, sim_cfg, sensors=config.sensors, seed=config.seed)
 
 
@@ -125,32 +141,93 @@ def replay(catalog_dir: Path, sim_dir: Path, poses: pd.DataFrame, sensor: str, e
     """Replay the logged drive through one ``Localizer``; one row per step with estimate, errors and timing."""
     calib = json.loads((sim_dir / "calib.json").read_text())
     loc = Localizer(catalog_dir, initial_belief(poses, config), _prior_sigma(config),
-                    LocalizerConfig(estimator=estimator, seed=config.seed))
+                    localizer_config(config, estimator))
+    bound = HeadingBound(catalog_dir, config)
     rows = []
     for row in tqdm(poses.itertuples(index=False), total=len(poses), desc=f"{sensor}/{estimator}", unit="step"):
         odo = (row.odom_dx_m, row.odom_dy_m, row.odom_dheading_rad)
         res = loc.step(odo, **_sensor_frame(sim_dir, sensor, int(row.step), calib))
         est = res.estimate
+        truth = Pose(row.x_m, row.y_m, row.heading_rad)
+        used = res.detections.select(res.used)
         rows.append({"step": int(row.step), "x_m": est.pose.x, "y_m": est.pose.y, "heading_rad": est.pose.heading,
-                     "status": est.status, "n_detections": len(res.detections),
+                     "heading_std_deg": float(np.degrees(np.sqrt(est.cov[2, 2]))),
+                     "status": est.status, "n_detections": len(res.detections), "n_used": len(used),
                      "n_guided": int(np.sum(res.detections.catalog_id >= 0)), "cycle_ms": res.cycle_ms,
+                     "window_reloaded": res.window_reloaded, "recovered": res.recovered,
+                     "tile_reads": loc.tiles.reads, "tiles_held": len(loc.tiles.tile_ids),
+                     "heading_bound_3sigma_deg": bound.step(truth, odo, used),
                      "position_err_m": float(np.hypot(est.pose.x - row.x_m, est.pose.y - row.y_m)),
                      "heading_err_deg": float(np.degrees(abs(wrap_angle(est.pose.heading - row.heading_rad))))})
     return pd.DataFrame(rows)
 
 
-def path_metrics(poses: pd.DataFrame, run: pd.DataFrame, dr: np.ndarray) -> dict[str, float]:
-    """The summary metrics of one replay against the dead-reckoning poses ``dr`` (see the module docstring)."""
+def localizer_config(config: TraverseRunConfig, estimator: str) -> LocalizerConfig:
+    """The onboard settings of one replay: the drive's seed and odometry noise model."""
+    return LocalizerConfig(estimator=estimator, seed=config.seed, odometry_noise=config.odometry_drift,
+                           heading_noise_deg_per_m=config.heading_noise_deg_per_m)
+
+
+class HeadingBound:
+    """Posterior Cramer-Rao bound of heading along the true path (evaluation only: it uses the true poses).
+
+    The used detections of a step are placed with the true pose and matched to the nearest catalog crater within
+    ``match_m``; each match informs with sigma = hypot(detection sigma, catalog sigma) (reported values).
+    """
+
+    match_m = 2.0
+    default_sigma_m = GateConfig.default_sigma_m      # for detections without a sigma, as the onboard gate
+
+    def __init__(self, catalog_dir: Path, config: TraverseRunConfig) -> None:
+        from scipy.spatial import cKDTree
+
+        self.cat = read_craters(catalog_dir)
+        self.tree = cKDTree(np.column_stack([self.cat["x"], self.cat["y"]])) if len(self.cat["x"]) else None
+        motion = MotionNoise(translation_rel=config.odometry_drift,
+                             heading_per_m=float(np.radians(config.heading_noise_deg_per_m)),
+                             heading_rel=config.odometry_drift)
+        self.crb = PosteriorCRB(np.diag(np.square(_prior_sigma(config))), motion)
+        self.prev: Pose | None = None
+
+    def step(self, truth: Pose, odometry: tuple[float, float, float], used: Any) -> float:
+        """Advance by one step (odometry from the previous true pose, then the used detections); returns the
+        3-sigma heading bound (deg)."""
+        if self.prev is not None:
+            self.crb.predict(self.prev, *odometry)
+        self.prev = truth
+        if len(used) and self.tree is not None:
+            dist, j = self.tree.query(rover_to_map(truth, np.column_stack([used.x_forward_m, used.y_left_m])))
+            ok = dist < self.match_m
+            sigma = np.hypot(np.nan_to_num(used.sigma_m[ok], nan=self.default_sigma_m), self.cat["sigma"][j[ok]])
+            self.crb.update(truth, np.column_stack([self.cat["x"][j[ok]], self.cat["y"][j[ok]]]), sigma)
+        return float(3.0 * np.degrees(np.sqrt(self.crb.cov[2, 2])))
+
+
+def path_metrics(poses: pd.DataFrame, run: pd.DataFrame, dr: np.ndarray, config: TraverseRunConfig
+                 ) -> dict[str, float | None]:
+    """The summary metrics of one replay against the dead-reckoning poses ``dr`` (see the module docstring);
+    the after-fix values are None when the estimator never reached its fix."""
     dist = float(np.sum(np.hypot(np.diff(poses.x_m), np.diff(poses.y_m))))
     last = poses.iloc[-1]
+    fixed = np.flatnonzero(run.heading_std_deg.to_numpy() <= 0.5 * config.prior_sigma_deg)
+    fix_step = int(fixed[0]) if len(fixed) else len(run)
+    after = run.iloc[fix_step:]
     return {"position_err_median_m": float(np.median(run.position_err_m)),
             "position_err_p997_m": float(np.percentile(run.position_err_m, 99.7)),
             "heading_err_p997_deg": float(np.percentile(run.heading_err_deg, 99.7)),
+            "heading_err_median_deg": float(np.median(run.heading_err_deg)),
             "position_err_final_m": float(run.position_err_m.iloc[-1]),
             "dead_reckoning_final_m": float(np.hypot(dr[-1, 0] - last.x_m, dr[-1, 1] - last.y_m)),
             "distance_m": dist, "cycle_ms_median": float(np.median(run.cycle_ms)),
+            "fix_step": fix_step,
+            "position_err_p997_after_fix_m": float(np.percentile(after.position_err_m, 99.7)) if len(after) else None,
+            "heading_err_p997_after_fix_deg": float(np.percentile(after.heading_err_deg, 99.7)) if len(after) else None,
+            "heading_bound_3sigma_median_deg": float(np.median(run.heading_bound_3sigma_deg)),
             "detections_per_step": float(run.n_detections.mean()),
-            "lost_fraction": float(np.mean(run.status == "lost"))}
+            "used_per_step": float(run.n_used.mean()),
+            "lost_fraction": float(np.mean(run.status == "lost")),
+            "recoveries": int(run.recovered.sum()), "window_reloads": int(run.window_reloaded.sum()),
+            "tile_reads": int(run.tile_reads.iloc[-1]), "tiles_held_max": int(run.tiles_held.max())}
 
 
 def _save_png(fig: plt.Figure, path: Path) -> None:
@@ -198,6 +275,13 @@ def plot_errors(poses: pd.DataFrame, runs: dict[str, pd.DataFrame], dr: np.ndarr
     _save_png(fig, path)
 
 
+def check_built(site_name: str, build_root: Path = BUILD_ROOT) -> None:
+    """Raise FileNotFoundError naming the missing file when the site or its catalog has not been built."""
+    for need in (build_root / site_name / "site" / "site.json", build_root / site_name / "catalog" / "manifest.json"):
+        if not need.is_file():
+            raise FileNotFoundError(f"{need}: missing; build the site first with `make map SITE={site_name}`")
+
+
 def run_traverse(site_name: str, config: TraverseRunConfig = TraverseRunConfig(),
                  build_root: Path = BUILD_ROOT, out_dir: Path | None = None) -> dict[str, Any]:
     """Simulate and replay the closed-loop traverse of ``build_root/site_name``; returns the summary dict.
@@ -205,12 +289,10 @@ def run_traverse(site_name: str, config: TraverseRunConfig = TraverseRunConfig()
     Outputs go to ``out_dir`` (default ``build_root/site_name/traverse``).
     Raises FileNotFoundError when the site or its catalog has not been built (``make map SITE=name``).
     """
+    check_built(site_name, build_root)
     site_dir = build_root / site_name / "site"
     catalog_dir = build_root / site_name / "catalog"
     out_dir = out_dir if out_dir is not None else build_root / site_name / "traverse"
-    for need in (site_dir / "site.json", catalog_dir / "manifest.json"):
-        if not need.is_file():
-            raise FileNotFoundError(f"{need}: missing; build the site first with `make map SITE={site_name}`")
     sim_dir = out_dir / "sim"
     poses = simulate_drive(site_dir, sim_dir, config)
     dr = dead_reckoning(poses, initial_belief(poses, config))
@@ -221,7 +303,7 @@ def run_traverse(site_name: str, config: TraverseRunConfig = TraverseRunConfig()
         for estimator in config.localizers:
             run = replay(catalog_dir, sim_dir, poses, sensor, estimator, config)
             runs[f"{sensor}/{estimator}"] = run
-            summary[sensor][estimator] = path_metrics(poses, run, dr)
+            summary[sensor][estimator] = path_metrics(poses, run, dr, config)
             with atomic_path(out_dir / f"steps_{sensor}_{estimator}.csv") as tmp:
                 run.to_csv(tmp, index=False)
     plot_traverse(poses, runs, dr, catalog_dir, out_dir / "traverse.png")
@@ -233,15 +315,22 @@ def run_traverse(site_name: str, config: TraverseRunConfig = TraverseRunConfig()
 def format_traverse_table(summary: dict[str, Any]) -> str:
     """Render the traverse summary (per sensor, per localizer) as a fixed-width text table."""
     header = (f"{'sensor':<8} {'localizer':<11} {'median m':>9} {'3-sigma m':>10} {'head 3s deg':>12} "
-              f"{'dead-reck m':>12} {'dist m':>8} {'cycle ms':>9}")
+              f"{'after fix':>10} {'bound':>6} {'dead-reck m':>12} {'dist m':>8} {'cycle ms':>9}")
     rows = [header, "-" * len(header)]
+    def num(value: float | None, width: int) -> str:
+        return f"{value:>{width}.2f}" if value is not None else f"{'-':>{width}}"
+
     for sensor in ("lidar", "stereo"):
         for localizer, m in (summary.get(sensor) or {}).items():
             if not isinstance(m, dict) or "position_err_median_m" not in m:
                 continue
             rows.append(f"{sensor:<8} {localizer:<11} {m['position_err_median_m']:>9.2f} "
                         f"{m['position_err_p997_m']:>10.2f} {m['heading_err_p997_deg']:>12.2f} "
+                        f"{num(m.get('heading_err_p997_after_fix_deg'), 10)} "
+                        f"{num(m.get('heading_bound_3sigma_median_deg'), 6)} "
                         f"{m['dead_reckoning_final_m']:>12.2f} {m['distance_m']:>8.0f} {m['cycle_ms_median']:>9.1f}")
+    rows.append("head 3s = 3-sigma (p99.7) heading error over all steps; after fix = from the first step whose heading "
+                "1-sigma halved; bound = median 3-sigma posterior Cramer-Rao bound of heading (deg)")
     return "\n".join(rows)
 
 
@@ -252,16 +341,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=TraverseRunConfig.steps)
     parser.add_argument("--step-m", type=float, default=TraverseRunConfig.step_m)
     parser.add_argument("--seed", type=int, default=TraverseRunConfig.seed)
+    parser.add_argument("--heading-noise-deg-per-m", type=float, default=TraverseRunConfig.heading_noise_deg_per_m,
+                        help="odometry heading error, 1-sigma deg per metre (default: %(default)s, wheel odometry)")
     parser.add_argument("--sensors", default=",".join(SENSORS), help="comma list of lidar,stereo")
     parser.add_argument("--build-root", type=Path, default=BUILD_ROOT)
+    parser.add_argument("--out-dir", type=Path, default=None, help="default: BUILD_ROOT/SITE/traverse")
     args = parser.parse_args(argv)
     configure_logging()
 
     def job() -> None:
         config = TraverseRunConfig(steps=args.steps, step_m=args.step_m, seed=args.seed,
+                                   heading_noise_deg_per_m=args.heading_noise_deg_per_m,
                                    sensors=tuple(s for s in args.sensors.split(",") if s))
-        print(format_traverse_table(run_traverse(args.site, config, args.build_root)))
-        print(f"wrote {args.build_root / args.site / 'traverse'}/summary.json, traverse.png, error_vs_distance.png")
+        out_dir = args.out_dir or args.build_root / args.site / "traverse"
+        print(format_traverse_table(run_traverse(args.site, config, args.build_root, out_dir)))
+        print(f"wrote {out_dir}/summary.json, traverse.png, error_vs_distance.png")
 
     return run_job(job)
 

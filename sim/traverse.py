@@ -34,6 +34,9 @@ class TraverseConfig:
     step_m: float = 1.0
     turn_sigma_deg: float = 5.0          # heading change per step (or scatter about ``course_deg``), 1-sigma
     course_deg: float | None = None      # when set, each step heads along this course (CCW from east) +- noise
+    waypoints: tuple[tuple[float, float], ...] | None = None   # when set (course_deg is then ignored), each step
+                                         # heads for the next (x_m, y_m) not yet within step_m, +- noise; after the
+                                         # last one the rover keeps its heading +- noise
     odometry_drift: float = 0.02         # 1-sigma odometry translation error per metre driven (2 %)
     heading_noise_deg_per_m: float = 0.2  # 1-sigma odometry heading error per metre driven
     start: tuple[float, float, float] | None = None   # (x_m, y_m, heading_deg); default near the centre
@@ -46,6 +49,8 @@ class TraverseConfig:
             raise ValueError(f"traverse needs steps >= 0 and step_m > 0, got {self.steps}, {self.step_m}")
         if self.turn_sigma_deg < 0 or self.odometry_drift < 0 or self.heading_noise_deg_per_m < 0:
             raise ValueError("traverse noise parameters must be >= 0")
+        if self.waypoints is not None and (not self.waypoints or any(len(w) != 2 for w in self.waypoints)):
+            raise ValueError(f"waypoints: expected a non-empty sequence of (x_m, y_m), got {self.waypoints!r}")
 
 
 def simulate_path(terrain: Terrain, config: TraverseConfig, seed: int) -> pd.DataFrame:
@@ -60,9 +65,15 @@ def simulate_path(terrain: Terrain, config: TraverseConfig, seed: int) -> pd.Dat
         raise ValueError(f"start ({start.x:.1f}, {start.y:.1f}) m is outside the site minus its margin")
     truth, odom = [start], [start]
     increments = [(0.0, 0.0, 0.0)]
+    targets = list(config.waypoints or [])
     for _ in range(config.steps):
         turn = np.radians(config.turn_sigma_deg) * rng.standard_normal()
-        if config.course_deg is not None:
+        while targets and np.hypot(targets[0][0] - truth[-1].x, targets[0][1] - truth[-1].y) < config.step_m:
+            targets.pop(0)
+        if targets:
+            course = np.arctan2(targets[0][1] - truth[-1].y, targets[0][0] - truth[-1].x)
+            turn = float(wrap_angle(course + turn - truth[-1].heading))
+        elif config.course_deg is not None and config.waypoints is None:
             turn = float(wrap_angle(np.radians(config.course_deg) + turn - truth[-1].heading))
         nxt = compose(truth[-1], config.step_m, 0.0, turn)
         if max(abs(nxt.x), abs(nxt.y)) > half:                 # turn back towards the centre at the edge

@@ -7,14 +7,15 @@ never the simulator's truth), with ``pipelines.traverse.run_traverse``:
 - ``rumker``: 50 x 1 m along a straight course past 4-5 catalog craters of 5-20 m (as the paper's Rumker set);
 - ``apollo``: 20 x 1 m past 2 craters (the paper's Apollo-like set);
 - ``rsim``: 10 m steps along the diagonal of a 320 m map, +-5 deg heading per step, crossing a catalog tile corner;
-- ``multi_tile``: a 2 km random walk (200 x 10 m, +-5 deg per step, turning back 50 m inside the site edge so the
-  lidar does not look past the end of the simulated terrain) that crosses
-  the four 500 m catalog tiles of the 600 m site again and again, so the localizer reloads its catalog window;
-  lidar only by default (the stereo replay would double the ~15 min it takes).
+- ``multi_tile``: a 2 km loop (200 x 10 m, +-5 deg per step about the course to the next corner) around a
+  500 m square on the 800 m site ``loop2k`` (``pipelines/sites/loop2k.toml``, ``make map SITE=loop2k``), whose
+  catalog has 16 tiles of 200 m: the rover crosses 12 of them and the localizer swaps tiles as it goes; lidar
+  only by default (the stereo replay would double its time).
 
-Routes were chosen from the built catalog (craters the rover knows), drive seeds 3100+ were never used in tuning.
-Writes ``build/bench/onboard_traverses.json`` and, per drive, the traverse outputs (``summary.json``, PNGs)
-under ``build/NAME/traverse_bench/<drive>/``.
+The first three run on the demo site; routes were chosen from the built catalog (craters the rover knows), drive
+seeds 3100+ were never used in tuning (tuning used seeds 11-13). Writes ``build/bench/onboard_traverses.json``
+and, per drive, the traverse outputs (``summary.json``, PNGs) under ``build/SITE/traverse_bench/<drive>/``.
+A drive whose site has not been built is skipped with a warning (``make map SITE=loop2k`` for ``multi_tile``).
 """
 from __future__ import annotations
 
@@ -28,13 +29,16 @@ from pathlib import Path
 from typing import Any
 
 from catalog.atomic import write_text_atomic
-from pipelines.traverse import BUILD_ROOT, TraverseRunConfig, format_traverse_table, run_traverse
+from pipelines.traverse import BUILD_ROOT, TraverseRunConfig, check_built, format_traverse_table, run_traverse
 
 log = logging.getLogger("pipelines.bench.onboard_traverses")
 
 OUT_JSON = Path("build/bench/onboard_traverses.json")
 
-# Routes on the demo site (600 m, seed 7), picked from its built catalog; (x_m, y_m, heading_deg) map frame.
+# Site of each drive (built with `make map SITE=...`).
+DRIVE_SITES: dict[str, str] = {"rumker": "demo", "apollo": "demo", "rsim": "demo", "multi_tile": "loop2k"}
+_LOOP_M = 250.0    # half side of the multi-tile loop (m)
+# Routes (x_m, y_m, heading_deg, map frame): the demo ones picked from its built catalog, the loop geometric.
 DRIVES: dict[str, TraverseRunConfig] = {
     "rumker": TraverseRunConfig(steps=50, step_m=1.0, turn_sigma_deg=1.0, course_deg=0.0,
                                 start=(-50.0, -120.0, 0.0), seed=3101),
@@ -42,20 +46,40 @@ DRIVES: dict[str, TraverseRunConfig] = {
                                 start=(100.0, 120.0, 0.0), seed=3102),
     "rsim": TraverseRunConfig(steps=32, step_m=10.0, turn_sigma_deg=5.0, course_deg=45.0,
                               start=(-113.0, -113.0, 45.0), seed=3103),
-    "multi_tile": TraverseRunConfig(steps=200, step_m=10.0, turn_sigma_deg=5.0, start=(-200.0, -200.0, 30.0),
-                                    margin_m=50.0, seed=3104, sensors=("lidar",)),
+    "multi_tile": TraverseRunConfig(steps=200, step_m=10.0, turn_sigma_deg=5.0, start=(-_LOOP_M, -_LOOP_M, 0.0),
+                                    waypoints=((_LOOP_M, -_LOOP_M), (_LOOP_M, _LOOP_M), (-_LOOP_M, _LOOP_M),
+                                               (-_LOOP_M, -_LOOP_M)),
+                                    seed=3104, sensors=("lidar",)),
 }
 
 
-def run_drives(site: str, names: list[str], build_root: Path,
+def run_drives(site: str | None, names: list[str], build_root: Path,
                sensors: tuple[str, ...] | None = None) -> dict[str, Any]:
-    """Run the named drives of ``DRIVES`` on ``site`` (with ``sensors``, default each drive's own); returns
-    {drive: traverse summary + wall seconds}."""
+    """Run the named drives of ``DRIVES`` on ``site`` (default: each drive's own, ``DRIVE_SITES``) with
+    ``sensors`` (default each drive's own); returns {drive: traverse summary + wall seconds}.
+
+    With ``site`` None, a drive whose own site is not built is skipped (a warning, and {"skipped": reason} in the
+    result) as long as another drive can run; otherwise the missing site raises FileNotFoundError.
+    """
     out: dict[str, Any] = {}
+    missing: dict[str, str] = {}
     for name in names:
+        try:
+            check_built(site or DRIVE_SITES[name], build_root)
+        except FileNotFoundError as exc:
+            missing[name] = str(exc)
+    if missing and (site is not None or len(missing) == len(names)):
+        raise FileNotFoundError(next(iter(missing.values())))
+    for name in names:
+        if name in missing:
+            log.warning("skipping drive %s: %s", name, missing[name])
+            out[name] = {"skipped": missing[name]}
+            continue
         config = DRIVES[name] if sensors is None else dataclasses.replace(DRIVES[name], sensors=sensors)
+        drive_site = site or DRIVE_SITES[name]
         t0 = time.perf_counter()
-        summary = run_traverse(site, config, build_root, out_dir=build_root / site / "traverse_bench" / name)
+        summary = run_traverse(drive_site, config, build_root,
+                               out_dir=build_root / drive_site / "traverse_bench" / name)
         out[name] = {**summary, "wall_s": time.perf_counter() - t0}
         print(f"\n{name}: {config.steps} x {config.step_m:g} m\n{format_traverse_table(summary)}", flush=True)
     return out
@@ -65,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     """CLI entry: run the drives, print one table per drive, write the JSON."""
     parser = argparse.ArgumentParser(prog="python -m pipelines.bench.onboard_traverses",
                                      description=__doc__.splitlines()[0])
-    parser.add_argument("--site", default="demo", help="built site under --build-root (default: demo)")
+    parser.add_argument("--site", default=None, help="built site under --build-root (default: each drive's own)")
     parser.add_argument("--drives", default=",".join(DRIVES), help=f"comma list of {','.join(DRIVES)}")
     parser.add_argument("--sensors", default=None, help="comma list of lidar,stereo (default: each drive's own)")
     parser.add_argument("--build-root", type=Path, default=BUILD_ROOT)

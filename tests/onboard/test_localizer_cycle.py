@@ -15,9 +15,12 @@ from test_detect_synthetic import lidar_scan
 from catalog.crs import site_crs
 from catalog.db import write_catalog
 from catalog.db.writer import CatalogConfig
-from onboard import Pose
+from onboard import CraterMap, Estimate, Pose
+from onboard.detect.types import CraterDetections
 from onboard.geometry import map_to_rover
-from onboard.localizer import Localizer, LocalizerConfig
+from onboard.localizer import (GateConfig, Localizer, LocalizerConfig, RecoveryConfig, gate_detections,
+                               sigma_groups)
+from onboard.tiles import TileCache, TileCatalog
 
 TRUE_POSE = Pose(40.0, -30.0, np.deg2rad(20.0))
 SIGMA = (1.0, 1.0, np.deg2rad(1.0))
@@ -106,3 +109,58 @@ def test_missing_tile_and_missing_catalog(tmp_path, catalog_dir, scan):
     assert np.isfinite(res.estimate.pose.x)
     with pytest.raises(FileNotFoundError, match="manifest"):
         Localizer(tmp_path / "nowhere", TRUE_POSE, SIGMA)
+
+
+def _estimate(pose: Pose, std_m: float, std_deg: float) -> Estimate:
+    return Estimate(pose, np.diag([std_m**2, std_m**2, np.deg2rad(std_deg) ** 2]), "tracking")
+
+
+def _dets(rows: list[tuple[float, float, float, float]]) -> CraterDetections:
+    return CraterDetections.from_rows([{"x_forward_m": x, "y_left_m": y, "diameter_m": d, "sigma_m": s,
+                                        "confidence": 1.0} for x, y, d, s in rows])
+
+
+def test_gate_keeps_catalog_craters_and_drops_the_unexplained():
+    cmap = CraterMap([10.0, 0.0], [0.0, 20.0], [8.0, 6.0], sigma=[0.2, 0.2])
+    dets = _dets([(10.6, 0.3, 7.5, 0.5),      # the 8 m crater, 0.7 m off: kept
+                  (0.0, -20.0, 6.0, 0.5),     # nothing there: dropped
+                  (20.4, 0.0, 6.0, 0.5)])     # nothing there either while the rover faces east
+    pose = Pose(0.0, 0.0, 0.0)
+    assert gate_detections(dets, _estimate(pose, 0.3, 0.5), cmap, GateConfig()).tolist() == [True, False, False]
+    # turned left by 90 deg, the third detection lands on the 6 m crater; a 2x diameter mismatch is refused
+    turned = Pose(0.0, 0.0, np.pi / 2)
+    assert gate_detections(dets, _estimate(turned, 0.3, 0.5), cmap, GateConfig())[2]
+    assert not gate_detections(_dets([(20.0, 0.0, 12.5, 0.5)]), _estimate(turned, 0.3, 0.5), cmap, GateConfig())[0]
+    # a wide prediction widens the gate
+    far = _dets([(10.0, 6.0, 8.0, 0.5)])
+    assert not gate_detections(far, _estimate(pose, 0.3, 0.5), cmap, GateConfig())[0]
+    assert gate_detections(far, _estimate(pose, 3.0, 0.5), cmap, GateConfig())[0]
+    assert not gate_detections(far, _estimate(pose, 3.0, 0.5), CraterMap([], [], []), GateConfig()).any()
+
+
+def test_sigma_groups_split_near_and_far_detections():
+    groups = sigma_groups(np.array([0.5, 3.0, 0.6, np.nan, 0.9, 2.5]), ratio=2.0)
+    assert [g.tolist() for g in groups] == [[0, 2, 4], [5, 1], [3]]
+
+
+def test_tile_cache_reads_only_tiles_coming_into_range(catalog_dir, world):
+    cache = TileCache(TileCatalog(catalog_dir))           # 250 m tiles over -500..500 m
+    first = cache.window((-100.0, -100.0, 100.0, 100.0))
+    assert cache.tile_ids and cache.reads == len(cache.tile_ids) == 4
+    inside = (world.x_m.abs() <= 100) & (world.y_m.abs() <= 100)
+    assert len(first["x"]) == int(inside.sum())
+    cache.window((-90.0, -90.0, 110.0, 110.0))           # same four tiles: nothing read
+    assert cache.reads == 4
+    cache.window((160.0, -100.0, 360.0, 100.0))          # moved east: two tiles kept, two read, two released
+    assert cache.reads == 6 and len(cache.tile_ids) == 4
+
+
+def test_recovery_restarts_wide_after_unexplained_scans(catalog_dir):
+    cfg = LocalizerConfig(recovery=RecoveryConfig(max_rejected_scans=2))
+    loc = Localizer(catalog_dir, TRUE_POSE, SIGMA, cfg)
+    nowhere = _dets([(15.0, 15.0, 30.0, 0.5), (-15.0, 12.0, 25.0, 0.5)])   # no catalog crater of such size
+    loc._detect = lambda *args: nowhere
+    first = loc.step((1.0, 0.0, 0.0), scan=np.zeros((0, 3)))
+    assert not first.recovered and not first.used.any() and first.estimate.status == "tracking"
+    second = loc.step((1.0, 0.0, 0.0), scan=np.zeros((0, 3)))
+    assert second.recovered and second.estimate.status == "lost"

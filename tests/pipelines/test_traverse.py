@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -14,10 +15,13 @@ from catalog.crs import site_crs
 from catalog.db import write_catalog
 from pipelines.traverse import TraverseRunConfig, run_traverse
 from sim.descent import DescentConfig
-from sim.site import SiteConfig, make_site
+from sim.site import SiteConfig, load_terrain, make_site
+from sim.traverse import TraverseConfig, simulate_path
 
 KEYS = {"position_err_median_m", "position_err_p997_m", "heading_err_p997_deg", "dead_reckoning_final_m",
         "distance_m", "cycle_ms_median"}
+DIAGNOSTICS = {"fix_step", "heading_err_p997_after_fix_deg", "heading_bound_3sigma_median_deg", "tile_reads",
+               "recoveries", "window_reloads", "used_per_step"}
 
 
 @pytest.fixture(scope="module")
@@ -42,8 +46,10 @@ def test_traverse_writes_summary_and_plots(build_root, sensors):
     for sensor in sensors:
         for loc in ("pf", "parametric"):
             m = on_disk[sensor][loc]
-            assert KEYS <= set(m)
+            assert KEYS | DIAGNOSTICS <= set(m)
             assert 0 <= m["position_err_median_m"] <= m["position_err_p997_m"] < 20.0
+            assert m["tile_reads"] >= 1 and 0 <= m["fix_step"] <= cfg.steps + 1
+            assert 0 < m["heading_bound_3sigma_median_deg"] <= 3 * cfg.prior_sigma_deg + 1e-6
             assert 5.0 < m["distance_m"] < 7.0
     assert summary["lidar"]["pf"] == on_disk["lidar"]["pf"]
     for png in ("traverse.png", "error_vs_distance.png"):
@@ -66,3 +72,14 @@ def test_straight_course_from_a_given_start_into_out_dir(build_root, tmp_path):
     assert poses.y_m.to_numpy() == pytest.approx([-5.0, -3.5, -2.0])
     assert summary["lidar"]["pf"]["distance_m"] == pytest.approx(3.0)
     assert (tmp_path / "drive" / "summary.json").is_file()
+
+
+def test_waypoint_drive_visits_each_waypoint(build_root):
+    terrain = load_terrain(build_root / "tiny" / "site")
+    waypoints = ((20.0, -20.0), (20.0, 20.0))
+    cfg = TraverseConfig(steps=40, step_m=2.0, turn_sigma_deg=2.0, start=(-20.0, -20.0, 0.0), waypoints=waypoints)
+    poses = simulate_path(terrain, cfg, seed=5)
+    for wx, wy in waypoints:
+        assert np.hypot(poses.x_m - wx, poses.y_m - wy).min() < 3.0
+    with pytest.raises(ValueError, match="waypoints"):
+        TraverseConfig(waypoints=((1.0,),))
