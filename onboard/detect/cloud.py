@@ -1,8 +1,9 @@
 """Geometric crater detection in a rover-frame point cloud (shared by the lidar and stereo front ends).
 
 Stages: thinning -> local ground model (``ground``) -> free-space samples of the sensor rays (``freespace``) ->
-multi-scale depression blobs (``depression``) -> crater model fit around every candidate (``rim_fit``; a far-wall
-start as fallback) -> plausibility tests -> non-maximum suppression.
+multi-scale depression blobs (``depression``) -> crater model fit of every candidate from two starts, all in one
+vectorised solve (``rim_fit``) -> plausibility tests (and, for blind finds, depth / D floors) -> non-maximum
+suppression.
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from scipy.spatial import cKDTree
 from onboard.detect.depression import DepressionConfig, find_depressions
 from onboard.detect.freespace import FreeSpaceConfig, free_space_samples
 from onboard.detect.ground import GroundConfig, GroundModel, fit_ground
-from onboard.detect.rim_fit import RimFit, RimFitConfig, fit_crater
+from onboard.detect.rim_fit import RimFit, RimFitConfig, fit_craters
 from onboard.detect.types import CraterDetections
 
 log = logging.getLogger(__name__)
@@ -34,13 +35,19 @@ class CloudDetectorConfig:
     min_points: clouds with fewer points in range give no detections.
     thin_cell_m: the cloud keeps one point per cube of this side (the dense returns next to the rover add cost,
         not information).
-    far_wall_shift: fallback starting centre, shifted towards the sensor by this fraction of the radius guess
-        (only the far wall of a crater is visible from outside it).
-    nms_factor: of two detections whose centres are closer than nms_factor * the larger radius, the weaker goes.
-    far_score_start_m / far_score_slope: blind-search finds whose centre lies farther than far_score_start_m from
-        the sensor need min_score * (1 + far_score_slope * excess metres): sparse far rings make shallow noise
-        look like a crater (this removes ~2/3 of the lidar false alarms for ~15 % of the far true finds).
-        Prior-guided fits keep the plain min_score, since the catalog already vouches for them.
+    far_wall_shift: second starting centre, shifted towards the sensor by this fraction of the radius guess
+        (only the far wall of a crater is visible from outside it, so its blob lies beyond the centre); the better
+        plausible fit of the two starts is kept.
+    nms_factor: of two detections whose centres are closer than nms_factor * the larger radius, the weaker goes
+        (1.0: no find inside a stronger one's rim; partial fits on a big crater's wall were false alarms).
+    blind_min_depth_ratio: blind-search finds need at least this depth / D (most lidar false alarms are shallow
+        fits, d/D 0.06-0.08, to undulations between rings).
+    far_start_m / far_min_depth_ratio: blind-search finds whose centre lies farther than far_start_m from the
+        sensor need a depth / D of at least far_min_depth_ratio: two or three sparse far rings make shallow
+        undulations look like a crater (this replaced a score threshold growing with range, which rejected
+        more true far craters for the same false-alarm rate).
+        Prior-guided fits keep the plain tests (``depth_ratio``), since the catalog already vouches for them; so
+        the blind search alone reports no crater shallower than these floors.
     """
 
     min_diameter_m: float = 3.0
@@ -53,9 +60,10 @@ class CloudDetectorConfig:
     min_points: int = 50
     thin_cell_m: float = 0.15
     far_wall_shift: float = 0.6
-    nms_factor: float = 0.7
-    far_score_start_m: float = 10.0
-    far_score_slope: float = 0.1
+    nms_factor: float = 1.0
+    blind_min_depth_ratio: float = 0.08
+    far_start_m: float = 10.0
+    far_min_depth_ratio: float = 0.1
     ground: GroundConfig = field(default_factory=GroundConfig)
     depression: DepressionConfig = field(default_factory=DepressionConfig)
     free_space: FreeSpaceConfig = field(default_factory=FreeSpaceConfig)
@@ -73,21 +81,26 @@ def validate_points(points: np.ndarray, name: str = "points") -> np.ndarray:
     return pts[np.all(np.isfinite(pts), axis=1)]
 
 
-def plausible(fit: RimFit, config: CloudDetectorConfig, sensor_xy: tuple[float, float]) -> bool:
-    """Whether a fitted crater passes the size, depth, support, score and range tests."""
+def plausible(fit: RimFit, config: CloudDetectorConfig, sensor_xy: tuple[float, float],
+              score_factor: float = 1.0) -> bool:
+    """Whether a fitted crater passes the size, depth, support, score (``score_factor`` x ``min_score``) and range
+    tests (``sensor_xy``: rover frame, m)."""
     diameter = 2.0 * fit.radius
     ratio = fit.depth / diameter
     rng = np.hypot(fit.cx - sensor_xy[0], fit.cy - sensor_xy[1])
     return bool(not fit.at_bound and config.min_diameter_m <= diameter <= config.max_diameter_m
                 and config.depth_ratio[0] <= ratio <= config.depth_ratio[1]
-                and fit.n_inside >= config.min_inside and fit.score >= config.min_score
+                and fit.n_inside >= config.min_inside and fit.score >= score_factor * config.min_score
                 and rng <= config.max_range_m)
 
 
-def blind_score_ok(fit: RimFit, config: CloudDetectorConfig, sensor_xy: tuple[float, float]) -> bool:
-    """Whether a blind-search fit clears the range-dependent score threshold (see ``CloudDetectorConfig``)."""
-    excess = max(0.0, float(np.hypot(fit.cx - sensor_xy[0], fit.cy - sensor_xy[1])) - config.far_score_start_m)
-    return fit.score >= config.min_score * (1.0 + config.far_score_slope * excess)
+def blind_accept(fit: RimFit, config: CloudDetectorConfig, sensor_xy: tuple[float, float]) -> bool:
+    """Whether a plausible blind-search fit also clears the blind depth / D floors: ``blind_min_depth_ratio``, and
+    ``far_min_depth_ratio`` beyond ``far_start_m`` from the sensor (``sensor_xy``: rover frame, m)."""
+    ratio = fit.depth / (2.0 * fit.radius)
+    far = float(np.hypot(fit.cx - sensor_xy[0], fit.cy - sensor_xy[1])) > config.far_start_m
+    return bool(ratio >= (max(config.blind_min_depth_ratio, config.far_min_depth_ratio) if far
+                          else config.blind_min_depth_ratio))
 
 
 def fits_to_detections(fits: list[RimFit], config: CloudDetectorConfig,
@@ -164,19 +177,21 @@ def search_craters(cloud: PreparedCloud, config: CloudDetectorConfig, sensor_xy:
         return []
     bounds = (0.5 * config.min_diameter_m, 0.5 * config.max_diameter_m)
     explained = exclude or []
+    cands = [c for c in find_depressions(cloud.x, cloud.y, cloud.dz, config.depression, sensor_xy)
+             if not any(np.hypot(c.cx - e.cx, c.cy - e.cy) < e.radius for e in explained)]
+    # two starts per candidate: the blob centre, and one shifted towards the sensor (the far-wall blob of a crater
+    # seen from outside lies beyond its centre); the better plausible fit of the two is kept
+    inits = [start for c in cands for start in
+             ((c.cx, c.cy, c.radius), (c.cx - config.far_wall_shift * c.radius * c.view_dir[0],
+                                       c.cy - config.far_wall_shift * c.radius * c.view_dir[1], 1.2 * c.radius))]
+    results = fit_craters(cloud.x, cloud.y, cloud.dz, cloud.sigma, cloud.bound, np.asarray(inits, float).reshape(-1, 3),
+                          np.asarray(bounds), config.rim, cloud.tree)
     fits: list[RimFit] = []
-    for cand in find_depressions(cloud.x, cloud.y, cloud.dz, config.depression, sensor_xy):
-        if any(np.hypot(cand.cx - e.cx, cand.cy - e.cy) < e.radius for e in explained):
-            continue
-        shift = config.far_wall_shift * cand.radius
-        inits = [(cand.cx, cand.cy, cand.radius),
-                 (cand.cx - shift * cand.view_dir[0], cand.cy - shift * cand.view_dir[1], cand.radius * 1.2)]
-        for init in inits:          # the far-wall start is tried only when the blob-centred one fails
-            fit = fit_crater(cloud.x, cloud.y, cloud.dz, cloud.sigma, cloud.bound, init, bounds, config.rim, cloud.tree)
-            if fit is not None and plausible(fit, config, sensor_xy):
-                if blind_score_ok(fit, config, sensor_xy):
-                    fits.append(fit)
-                break
+    for pair in zip(results[0::2], results[1::2]):
+        ok = [f for f in pair if f is not None and plausible(f, config, sensor_xy)]
+        best = max(ok, key=lambda f: f.score, default=None)
+        if best is not None and blind_accept(best, config, sensor_xy):
+            fits.append(best)
     accepted = suppress_overlaps(fits, config.nms_factor, keep=exclude)
     log.debug("blind search: %d candidates fitted, %d accepted", len(fits), len(accepted))
     return accepted

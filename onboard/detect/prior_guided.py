@@ -14,7 +14,7 @@ import numpy as np
 from onboard.crater_map import CraterMap
 from onboard.detect.cloud import (CloudDetectorConfig, PreparedCloud, fits_to_detections, plausible,
                                   search_craters, suppress_overlaps)
-from onboard.detect.rim_fit import RimFit, fit_crater
+from onboard.detect.rim_fit import RimFit, fit_craters
 from onboard.detect.types import CraterDetections
 from onboard.geometry import Pose, map_to_rover, wrap_angle
 
@@ -34,15 +34,19 @@ class PriorGuidedConfig:
 
     gate_sigma: a fit must land within gate_sigma * sqrt(pose sigma^2 + catalog sigma^2) + gate_floor_m of the
         predicted centre (plus gate_radius_frac of its radius).
-    radius_range: allowed fitted / catalog radius ratio.
+    radius_range: allowed fitted / catalog radius ratio (a small catalog crater inflated onto a larger
+        neighbouring depression was the main guided false alarm with 0.6-1.6).
     max_gate_m: cap of the gate, so a lost rover does not fit everything to everything.
+    score_factor: a guided fit needs only score_factor x the blind ``min_score``: the catalog already says a crater
+        of that size is there, and the gate and size tests guard against fitting noise.
     """
 
     gate_sigma: float = 3.0
     gate_floor_m: float = 1.0
     gate_radius_frac: float = 0.3
-    radius_range: tuple[float, float] = (0.6, 1.6)
+    radius_range: tuple[float, float] = (0.7, 1.4)
     max_gate_m: float = 8.0
+    score_factor: float = 0.7
 
 
 @dataclass(frozen=True)
@@ -93,17 +97,19 @@ def guided_fits(cloud: PreparedCloud, prior: CatalogPrior, fov: FieldOfView, con
     """Fits of the predicted catalog craters that the cloud confirms, and their catalog ids."""
     if len(cloud.x) == 0 or len(prior.cmap) == 0:
         return [], []
+    idx, xy = predict_visible(prior, fov, config.min_diameter_m)
+    r_cat = 0.5 * prior.cmap.diameter[idx]
+    bounds = np.column_stack([np.maximum(guide.radius_range[0] * r_cat, 0.5 * config.min_diameter_m),
+                              np.minimum(guide.radius_range[1] * r_cat, 0.5 * config.max_diameter_m)])
+    ok = bounds[:, 0] < bounds[:, 1]
+    idx, xy, r_cat, bounds = idx[ok], xy[ok], r_cat[ok], bounds[ok]
+    results = fit_craters(cloud.x, cloud.y, cloud.dz, cloud.sigma, cloud.bound, np.column_stack([xy, r_cat]),
+                          bounds, config.rim, cloud.tree)
     fits: list[RimFit] = []
     ids: list[int] = []
-    for i, (px, py) in zip(*predict_visible(prior, fov, config.min_diameter_m)):
-        r_cat = 0.5 * prior.cmap.diameter[i]
-        bounds = (max(guide.radius_range[0] * r_cat, 0.5 * config.min_diameter_m),
-                  min(guide.radius_range[1] * r_cat, 0.5 * config.max_diameter_m))
-        if bounds[0] >= bounds[1]:
-            continue
-        fit = fit_crater(cloud.x, cloud.y, cloud.dz, cloud.sigma, cloud.bound, (px, py, r_cat), bounds, config.rim,
-                         cloud.tree)
-        if fit is not None and plausible(fit, config, fov.sensor_xy) and _compatible(fit, prior, i, px, py, guide):
+    for i, (px, py), fit in zip(idx, xy, results):
+        if (fit is not None and plausible(fit, config, fov.sensor_xy, guide.score_factor)
+                and _compatible(fit, prior, i, px, py, guide)):
             fits.append(fit)
             ids.append(int(prior.cmap.ids[i]))
     kept = suppress_overlaps(fits, config.nms_factor)

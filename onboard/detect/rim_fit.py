@@ -1,4 +1,4 @@
-"""Fit a parametric simple-crater height model to the points around a candidate.
+"""Fit a parametric simple-crater height model to the points around candidates (many candidates at once).
 
 Model (heights relative to the local ground model, ``r`` = distance from the centre, ``R`` = rim radius,
 ``h`` = rim-to-floor depth, ``k`` = rim height / depth):
@@ -7,13 +7,16 @@ Model (heights relative to the local ground model, ``r`` = distance from the cen
 The fit uses every point near the candidate, ground and rim included, so it works from partial arcs, from
 the far wall alone (near rim occluded or outside the field of view) and when the crater fills the view.
 Points are weighted by their height noise and a soft-L1 loss limits the pull of boulders and outliers.
+
+All candidates of a scan are solved together by one vectorised, iteratively re-weighted Levenberg-Marquardt
+(numpy arrays of shape (candidates, points)): a per-candidate scipy solve costs ~5 ms of call overhead, which
+is most of a lidar cycle's budget when a scan has 20-40 candidates.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 
 
@@ -24,9 +27,18 @@ class RimFitConfig:
     rim_ratio: rim height as a fraction of the rim-to-floor depth (fresh simple craters: ~0.2).
     support_factor: points within support_factor * R (+ support_margin_m) of the centre enter the fit.
     loss_scale: soft-L1 scale in units of each point's noise sigma.
-    max_nfev: iteration cap of the least-squares solver; tol: its relative cost/step tolerance.
-    irls_iterations: re-weighting rounds of the robust (soft-L1) fit.
+    max_iterations: Levenberg-Marquardt iterations per support selection; tol: relative step that counts as
+        converged.
+    support_rounds: the support is re-selected around the current solution this many times in all.
     max_points: larger supports are thinned by a regular stride to this many points (speed).
+    min_points: a candidate with fewer supporting points is not fitted.
+    depth_prior_ratio / depth_prior_sigma: weak prior on depth / D (one soft-L1 pseudo-observation): a crater seen
+        only on its far rim or through one ring constrains its depth poorly, and without the prior such fits run
+        to implausible depths instead of settling at a typical bowl.
+    radius_scale: the reported rim radius is the model's best radius times this factor. The model's crest is
+        sharp, a real (and the simulator's) rim is rounded (Gaussian width ~0.1-0.15 R at degradation 0.3), which
+        pulls the sharp-crest radius a few % inwards (-2 to -7 % for 5-20 m craters); calibrated on the tuning
+        seeds of ``make bench-onboard``.
     sigma_floor_m / sigma_floor_frac: floor on the reported 1-sigma centre error (model mismatch), metres
         plus a fraction of the radius.
     """
@@ -35,10 +47,14 @@ class RimFitConfig:
     support_factor: float = 1.8
     support_margin_m: float = 1.0
     loss_scale: float = 3.0
-    max_nfev: int = 40
-    tol: float = 1e-5
-    irls_iterations: int = 2
+    max_iterations: int = 30
+    tol: float = 1e-4
+    support_rounds: int = 2
     max_points: int = 300
+    min_points: int = 12
+    depth_prior_ratio: float = 0.15
+    depth_prior_sigma: float = 0.08
+    radius_scale: float = 1.04
     sigma_floor_m: float = 0.3
     sigma_floor_frac: float = 0.05
 
@@ -63,120 +79,187 @@ class RimFit:
     at_bound: bool
 
 
-def crater_profile(r: np.ndarray, radius: float, depth: float, rim_ratio: float) -> np.ndarray:
+def crater_profile(r: np.ndarray, radius: np.ndarray | float, depth: np.ndarray | float,
+                   rim_ratio: float) -> np.ndarray:
     """Model height (m) relative to the ground at distance ``r`` (m) from the centre of a crater."""
     rr = np.asarray(r, float) / radius
     ro = 1.0 / np.maximum(rr, 1.0)
     return np.where(rr < 1.0, depth * (rr * rr - (1.0 - rim_ratio)), rim_ratio * depth * ro * ro * ro)
 
 
-def _residuals(theta: np.ndarray, x: np.ndarray, y: np.ndarray, dz: np.ndarray, inv_sigma: np.ndarray,
-               bound: np.ndarray, rim_ratio: float) -> np.ndarray:
-    """Normalised height residuals; ``bound`` entries are upper bounds (free space) and only count when violated."""
-    cx, cy, radius, depth, z0 = theta
-    r = np.hypot(x - cx, y - cy)
-    e = (dz - z0 - crater_profile(r, radius, depth, rim_ratio)) * inv_sigma
-    return np.where(bound, np.minimum(e, 0.0), e)
+@dataclass
+class _Batch:
+    """Padded support of K candidates: (K, P) point arrays and a validity mask."""
+
+    x: np.ndarray
+    y: np.ndarray
+    dz: np.ndarray
+    inv_s: np.ndarray
+    bound: np.ndarray
+    mask: np.ndarray
 
 
-def _jacobian(theta: np.ndarray, x: np.ndarray, y: np.ndarray, dz: np.ndarray, inv_sigma: np.ndarray,
-              bound: np.ndarray, rim_ratio: float) -> np.ndarray:
-    cx, cy, radius, depth, _ = theta
-    ux, uy = x - cx, y - cy
+def _gather(tree: cKDTree, x: np.ndarray, y: np.ndarray, dz: np.ndarray, inv_s: np.ndarray, bound: np.ndarray,
+            theta: np.ndarray, config: RimFitConfig) -> _Batch:
+    """Support points of every candidate ``theta`` (K, 5), thinned to ``max_points`` by a regular stride."""
+    radii = config.support_factor * theta[:, 2] + config.support_margin_m
+    lists = tree.query_ball_point(theta[:, :2], radii)
+    sel = []
+    for idx in lists:
+        idx = np.sort(np.asarray(idx, dtype=np.int64))
+        sel.append(idx[::max(1, int(np.ceil(len(idx) / config.max_points)))])
+    p = max([len(s) for s in sel] + [1])
+    index = np.zeros((len(sel), p), dtype=np.int64)
+    mask = np.zeros((len(sel), p), dtype=bool)
+    for k, s in enumerate(sel):
+        index[k, :len(s)], mask[k, :len(s)] = s, True
+    return _Batch(x[index], y[index], dz[index], inv_s[index] * mask, bound[index], mask)
+
+
+def _residuals(theta: np.ndarray, b: _Batch, rim_ratio: float) -> np.ndarray:
+    """Normalised height residuals (K, P); free-space bounds count only when violated, padding is zero."""
+    r = np.hypot(b.x - theta[:, 0:1], b.y - theta[:, 1:2])
+    e = (b.dz - theta[:, 4:5] - crater_profile(r, theta[:, 2:3], theta[:, 3:4], rim_ratio)) * b.inv_s
+    return np.where(b.bound, np.minimum(e, 0.0), e)
+
+
+def _jacobian(theta: np.ndarray, b: _Batch, e: np.ndarray, rim_ratio: float) -> np.ndarray:
+    """d residual / d theta, shape (K, P, 5)."""
+    radius, depth = theta[:, 2:3], theta[:, 3:4]
+    ux, uy = b.x - theta[:, 0:1], b.y - theta[:, 1:2]
     r = np.maximum(np.hypot(ux, uy), 1e-9)
     rr = r / radius
     inside = rr < 1.0
-    ro = np.maximum(rr, 1.0)
-    # d f / d(cx, cy): inside f = h (r/R)^2 + c, outside f = k h (R/r)^3
-    dr_in = 2.0 * depth * r / radius ** 2
-    dr_out = -3.0 * rim_ratio * depth * ro ** -3 / r
-    df_dr = np.where(inside, dr_in, dr_out)
-    jac = np.empty((len(x), 5))
-    jac[:, 0] = -df_dr * ux / r
-    jac[:, 1] = -df_dr * uy / r
-    jac[:, 2] = np.where(inside, -2.0 * depth * rr ** 2 / radius, 3.0 * rim_ratio * depth * ro ** -3 / radius)
-    jac[:, 3] = np.where(inside, rr ** 2 - (1.0 - rim_ratio), rim_ratio * ro ** -3)
-    jac[:, 4] = 1.0
-    active = ~bound | (_residuals(theta, x, y, dz, inv_sigma, bound, rim_ratio) < 0.0)
-    return -jac * (inv_sigma * active)[:, None]
+    ro3 = np.maximum(rr, 1.0) ** -3
+    df_dr = np.where(inside, 2.0 * depth * r / radius ** 2, -3.0 * rim_ratio * depth * ro3 / r)
+    jac = np.stack([-df_dr * ux / r, -df_dr * uy / r,
+                    np.where(inside, -2.0 * depth * rr ** 2 / radius, 3.0 * rim_ratio * depth * ro3 / radius),
+                    np.where(inside, rr ** 2 - (1.0 - rim_ratio), rim_ratio * ro3),
+                    np.ones_like(r)], axis=-1)
+    active = (~b.bound | (e < 0.0)) * b.inv_s
+    return -jac * active[..., None]
 
 
-def _soft_l1(e: np.ndarray, scale: float) -> float:
-    """Total soft-L1 cost of normalised residuals ``e`` (matching scipy's definition)."""
-    s = (e / scale) ** 2
-    return float(scale ** 2 * np.sum(2.0 * (np.sqrt(1.0 + s) - 1.0)) / 2.0)
+def _soft_l1(e: np.ndarray, scale: float) -> np.ndarray:
+    """Soft-L1 cost per candidate (row) of normalised residuals ``e`` (scipy's definition)."""
+    return scale ** 2 * np.sum(np.sqrt(1.0 + (e / scale) ** 2) - 1.0, axis=-1)
 
 
-def _support(tree: cKDTree, cx: float, cy: float, radius: float, config: RimFitConfig) -> np.ndarray:
-    """Indices of the points entering a fit around (cx, cy), thinned to ``max_points`` by a regular stride."""
-    idx = np.sort(np.asarray(tree.query_ball_point((cx, cy), config.support_factor * radius + config.support_margin_m),
-                             dtype=np.int64))
-    return idx[::max(1, int(np.ceil(len(idx) / config.max_points)))]
+def _depth_prior(theta: np.ndarray, config: RimFitConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised depth / D prior residual (K,) and its derivative d residual / d theta (K, 5)."""
+    radius, depth = theta[:, 2], theta[:, 3]
+    inv = 1.0 / (2.0 * config.depth_prior_sigma * radius)
+    jac = np.zeros((len(theta), 5))
+    jac[:, 2], jac[:, 3] = -depth * inv / radius, inv
+    return depth * inv - config.depth_prior_ratio / config.depth_prior_sigma, jac
 
 
-def _solve(xs: np.ndarray, ys: np.ndarray, dzs: np.ndarray, inv_s: np.ndarray, bound: np.ndarray,
-           theta0: np.ndarray, config: RimFitConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Robust least squares of the crater model from ``theta0`` = (cx, cy, R, depth, z0).
+def _cost(theta: np.ndarray, b: _Batch, config: RimFitConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Data residuals (K, P) and total soft-L1 cost (K,) including the depth prior."""
+    e = _residuals(theta, b, config.rim_ratio)
+    return e, _soft_l1(e, config.loss_scale) + _soft_l1(_depth_prior(theta, config)[0][:, None], config.loss_scale)
 
-    Soft-L1 robustness by iteratively re-weighted Levenberg-Marquardt (MINPACK, much cheaper per iteration than
-    the bounded trust-region solver); bounds are checked by the caller. Returns (theta, normalised residuals,
-    weighted Jacobian).
+
+def _solve(theta: np.ndarray, b: _Batch, config: RimFitConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Robust (soft-L1) Levenberg-Marquardt from ``theta`` (K, 5) = (cx, cy, R, depth, z0), all candidates at once.
+
+    Each iteration solves the re-weighted normal equations (IRLS weights 1 / sqrt(1 + (e / scale)^2)) with a
+    per-candidate damping that shrinks after a step lowering the soft-L1 cost and grows after a rejected one.
+    Returns (theta, normalised residuals, weighted normal matrix J^T W J).
     """
-    theta = theta0.copy()
-    args = (xs, ys, dzs, inv_s, bound, config.rim_ratio)
-    for _ in range(config.irls_iterations):
-        e = _residuals(theta, *args)
-        sw = (1.0 + (e / config.loss_scale) ** 2) ** -0.25    # sqrt of the soft-L1 IRLS weight
-        sol = least_squares(lambda t: _residuals(t, *args) * sw, theta, jac=lambda t: _jacobian(t, *args) * sw[:, None],
-                            method="lm", max_nfev=config.max_nfev, ftol=config.tol, xtol=config.tol)
-        theta = sol.x
-        theta[2], theta[3] = abs(theta[2]), abs(theta[3])
-    return theta, _residuals(theta, *args), sol.jac
+    s = config.loss_scale
+    theta = theta.copy()
+    lam = np.full(len(theta), 1e-2)
+    e, cost = _cost(theta, b, config)
+    active = np.ones(len(theta), bool)
+    eye = np.eye(5)
+    normal = np.tile(eye, (len(theta), 1, 1))
+    for _ in range(config.max_iterations):
+        k = np.flatnonzero(active)
+        if not len(k):
+            break
+        sub = _Batch(*(a[k] for a in (b.x, b.y, b.dz, b.inv_s, b.bound, b.mask)))
+        jac = _jacobian(theta[k], sub, e[k], config.rim_ratio)
+        w = 1.0 / np.sqrt(1.0 + (e[k] / s) ** 2)
+        jw = np.swapaxes(jac * w[..., None], 1, 2)
+        a = jw @ jac
+        g = (jw @ e[k][..., None])[..., 0]
+        e_p, j_p = _depth_prior(theta[k], config)
+        w_p = 1.0 / np.sqrt(1.0 + (e_p / s) ** 2)
+        a = a + (w_p[:, None, None] * j_p[:, :, None]) * j_p[:, None, :]
+        g = g + (w_p * e_p)[:, None] * j_p
+        normal[k] = a
+        diag = np.diagonal(a, axis1=1, axis2=2) + 1e-9
+        damped = a + (lam[k, None, None] * diag[:, :, None] + 1e-6) * eye
+        step = -np.linalg.solve(damped, g[..., None])[..., 0]
+        trial = theta[k] + step
+        trial[:, 2:4] = np.abs(trial[:, 2:4])
+        e_t, c_t = _cost(trial, sub, config)
+        better = c_t < cost[k]
+        kb = k[better]
+        theta[kb], e[kb], cost[kb] = trial[better], e_t[better], c_t[better]
+        lam[k] = np.where(better, np.maximum(lam[k] * 0.3, 1e-7), lam[k] * 5.0)
+        small = np.max(np.abs(step) / (1.0 + np.abs(theta[k])), axis=1) < config.tol
+        active[k] = ~((better & small) | (lam[k] > 1e6))
+    return theta, e, normal
+
+
+def fit_craters(x: np.ndarray, y: np.ndarray, dz: np.ndarray, sigma: np.ndarray, bound: np.ndarray,
+                inits: np.ndarray, radius_bounds: np.ndarray, config: RimFitConfig = RimFitConfig(),
+                tree: cKDTree | None = None) -> list[RimFit | None]:
+    """Fit the crater model around every start of ``inits`` (K, 3: cx, cy, R; m, rover frame) to ground-relative
+    heights ``dz`` (m) at rover-frame ``x, y`` (m).
+
+    ``sigma`` is each point's height noise (m), ``bound`` marks free-space samples (upper bounds on the terrain),
+    ``radius_bounds`` (K, 2) or (2,) the allowed rim radius range per start (m): a fit ending outside it is
+    flagged ``at_bound``; ``tree`` an optional KD-tree over (x, y) reused across calls. The support is re-selected
+    around the solution (``support_rounds``). A start gives None when too few points support it or its centre
+    runs away (farther than 2 R + 2 m from the start).
+    """
+    inits = np.asarray(inits, float).reshape(-1, 3)
+    bounds = np.broadcast_to(np.asarray(radius_bounds, float), (len(inits), 2))
+    if not len(inits) or not len(x):
+        return [None] * len(inits)
+    tree = tree if tree is not None else cKDTree(np.column_stack([x, y]))
+    inv_sigma = 1.0 / np.asarray(sigma, float)
+    r0 = np.clip(inits[:, 2], bounds[:, 0], bounds[:, 1])
+    theta = np.column_stack([inits[:, 0], inits[:, 1], r0, np.zeros(len(inits)), np.zeros(len(inits))])
+    for round_ in range(config.support_rounds):
+        b = _gather(tree, x, y, dz, inv_sigma, bound, theta, config)
+        if round_ == 0:
+            theta[:, 3] = [max(0.1, -float(np.percentile(b.dz[k][b.mask[k]], 5))) if b.mask[k].any() else 0.1
+                           for k in range(len(theta))]
+        theta, e, normal = _solve(theta, b, config)
+    n = b.mask.sum(axis=1)
+    real = b.mask & ~b.bound
+    ground = np.array([np.median(b.dz[k][real[k]]) if real[k].any() else 0.0 for k in range(len(theta))])
+    flat = np.column_stack([theta[:, :3], np.zeros(len(theta)), ground])
+    score = _soft_l1(_residuals(flat, b, config.rim_ratio), config.loss_scale) - _soft_l1(e, config.loss_scale)
+    mse = np.sum(e ** 2, axis=1) / np.maximum(n, 1)
+    inside = (np.hypot(b.x - theta[:, 0:1], b.y - theta[:, 1:2]) < theta[:, 2:3]) & b.mask & ~b.bound
+    out: list[RimFit | None] = []
+    for k in range(len(theta)):
+        cx, cy, radius, depth, z0 = theta[k]
+        if n[k] < config.min_points or np.hypot(cx - inits[k, 0], cy - inits[k, 1]) > 2.0 * r0[k] + 2.0:
+            out.append(None)
+            continue
+        try:
+            cov = np.linalg.inv(normal[k]) * max(1.0, float(mse[k]))
+            var_xy, var_r = 0.5 * (cov[0, 0] + cov[1, 1]), cov[2, 2]
+        except np.linalg.LinAlgError:
+            var_xy = var_r = radius ** 2
+        floor = config.sigma_floor_m + config.sigma_floor_frac * radius
+        out.append(RimFit(cx=float(cx), cy=float(cy), radius=float(radius * config.radius_scale), depth=float(depth),
+                          z0=float(z0), score=float(score[k]), sigma_xy=float(np.hypot(np.sqrt(max(var_xy, 0.0)), floor)),
+                          sigma_radius=float(np.hypot(np.sqrt(max(var_r, 0.0)), floor)),
+                          n_inside=int(inside[k].sum()), n_points=int(n[k]),
+                          at_bound=bool(not bounds[k, 0] <= radius <= bounds[k, 1])))
+    return out
 
 
 def fit_crater(x: np.ndarray, y: np.ndarray, dz: np.ndarray, sigma: np.ndarray, bound: np.ndarray,
                init: tuple[float, float, float], radius_bounds: tuple[float, float],
                config: RimFitConfig = RimFitConfig(), tree: cKDTree | None = None) -> RimFit | None:
-    """Fit the crater model to ground-relative heights ``dz`` (m) at rover-frame ``x, y`` (m).
-
-    ``sigma`` is each point's height noise (m), ``bound`` marks free-space samples (upper bounds on the terrain),
-    ``init`` = (cx, cy, R) the starting centre and radius (m), ``radius_bounds`` the allowed rim radius range (m):
-    a fit ending outside it is flagged ``at_bound``; ``tree`` an optional KD-tree over (x, y) reused across fits.
-    The support is re-selected around the first solution and the fit repeated once. Returns None when too few
-    points support the fit or the centre runs away from the start.
-    """
-    lo_r, hi_r = radius_bounds
-    tree = tree if tree is not None else cKDTree(np.column_stack([x, y]))
-    cx0, cy0, r0 = init
-    r0 = float(np.clip(r0, lo_r, hi_r))
-    theta = np.array([cx0, cy0, r0, np.nan, 0.0])
-    for _ in range(2):
-        idx = _support(tree, theta[0], theta[1], theta[2], config)
-        if len(idx) < 12:
-            return None
-        xs, ys, dzs, inv_s, bs = x[idx], y[idx], dz[idx], 1.0 / sigma[idx], bound[idx]
-        if not np.isfinite(theta[3]):
-            theta[3] = max(0.1, float(-np.percentile(dzs, 5)))
-        new, e, jac = _solve(xs, ys, dzs, inv_s, bs, theta, config)
-        settled = np.hypot(*(new[:2] - theta[:2])) < 0.1 * new[2] and abs(new[2] - theta[2]) < 0.1 * new[2]
-        theta = new
-        if settled or not lo_r * 0.5 < theta[2] < 2.0 * hi_r:
-            break
-    cx, cy, radius, depth, z0 = theta
-    if np.hypot(cx - cx0, cy - cy0) > 2.0 * r0 + 2.0:
-        return None
-    flat = _residuals(np.array([cx, cy, radius, 0.0, float(np.median(dzs[~bs])) if (~bs).any() else 0.0]),
-                      xs, ys, dzs, inv_s, bs, config.rim_ratio)
-    score = _soft_l1(flat, config.loss_scale) - _soft_l1(e, config.loss_scale)
-    n = len(dzs)
-    try:
-        cov = np.linalg.inv(jac.T @ jac) * max(1.0, float(np.mean(e ** 2)))
-        var_xy, var_r = 0.5 * (cov[0, 0] + cov[1, 1]), cov[2, 2]
-    except np.linalg.LinAlgError:
-        var_xy = var_r = radius ** 2
-    floor = config.sigma_floor_m + config.sigma_floor_frac * radius
-    inside = (np.hypot(xs - cx, ys - cy) < radius) & ~bs
-    return RimFit(cx=float(cx), cy=float(cy), radius=float(radius), depth=float(depth), z0=float(z0),
-                  score=score, sigma_xy=float(np.hypot(np.sqrt(max(var_xy, 0.0)), floor)),
-                  sigma_radius=float(np.hypot(np.sqrt(max(var_r, 0.0)), floor)),
-                  n_inside=int(inside.sum()), n_points=n, at_bound=bool(not lo_r <= radius <= hi_r))
+    """``fit_craters`` for one start ``init`` = (cx, cy, R) (m, rover frame) and ``radius_bounds`` (m)."""
+    return fit_craters(x, y, dz, sigma, bound, np.asarray([init], float), np.asarray(radius_bounds, float),
+                       config, tree)[0]

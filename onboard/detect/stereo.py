@@ -71,7 +71,8 @@ class StereoDetectorConfig:
     noise_floor_m: height noise added to the triangulation error (terrain texture, model error), m.
     point_stride: keep every ``point_stride``-th pixel in both directions when making the cloud.
     cloud: point-cloud detector settings; the ground window is wider than for lidar because stereo sees
-        little of the plain around a large crater, and the far-range score penalty (a lidar ring effect) is off.
+        little of the plain around a large crater, and the blind depth / D floors (against a lidar ring effect)
+        are off.
     """
 
     downsample: int = 2
@@ -82,7 +83,8 @@ class StereoDetectorConfig:
     noise_floor_m: float = 0.03
     point_stride: int = 2
     cloud: CloudDetectorConfig = field(default_factory=lambda: CloudDetectorConfig(
-        max_range_m=30.0, far_score_slope=0.0, ground=GroundConfig(window_sigma_m=4.0)))
+        max_range_m=30.0, blind_min_depth_ratio=0.0, far_min_depth_ratio=0.0,
+        ground=GroundConfig(window_sigma_m=4.0)))
 
 
 def check_image(img: np.ndarray, name: str) -> np.ndarray:
@@ -124,7 +126,11 @@ def disparity(left: np.ndarray, right: np.ndarray, calib: StereoCalibration,
                                  P1=8 * bs * bs, P2=32 * bs * bs, disp12MaxDiff=1,
                                  uniquenessRatio=config.uniqueness, speckleWindowSize=100, speckleRange=2,
                                  mode=cv2.STEREO_SGBM_MODE_SGBM)
-    disp = sgbm.compute(lg, rg).astype(np.float32) / 16.0
+    # pad both images on the left by the disparity range so that SGBM also matches the left image's first
+    # n_disp columns (otherwise invalid: ~27 % of the PCAM-like field of view at a 3 m minimum range)
+    pad = max(n_disp, 16)
+    lp, rp = (cv2.copyMakeBorder(a, 0, 0, pad, 0, cv2.BORDER_CONSTANT, value=0) for a in (lg, rg))
+    disp = sgbm.compute(lp, rp)[:, pad:].astype(np.float32) / 16.0
     disp[disp <= 0.5] = np.nan
     return disp, k
 

@@ -6,9 +6,16 @@ boulders around it) and the rover is placed facing it from several approach azim
 the simulated scan or stereo pair; the table gives the detection probability Pd, the 3-sigma (99.7th percentile)
 centre and diameter errors of the detections, and the false alarms per scan (detections matching no crater of the
 truth table). Each view is also run in prior-guided mode (truth catalog, pose belief ~1 m / 1 deg off), the paper's key
-finding. The paper's three stereo failure cases are measured separately. Seeds 3000+ were never used for
-tuning. The simulated lidar is mounted at the detector's mast height (1.8 m). ``--quick`` runs one seed and two
-azimuths (a smoke run). Writes ``build/bench/onboard_kpp.json``.
+finding. The paper's three stereo failure cases are measured separately.
+
+Besides Pd over all views, Pd is given over the views where the sensor sees the target's bowl at all (``visible``:
+at least ``visible_min_returns`` sensor returns inside the bowl and clearly below the plain around it, judged on the
+simulator's truth DEM); a crater whose interior is hidden behind its near rim or between two far lidar rings has no
+depression to detect.
+
+Report seeds (3000+) were never used for tuning; ``--tune`` runs the tuning seeds instead (the only ones any
+detector parameter was chosen on). The simulated lidar is mounted at the detector's mast height (1.8 m).
+``--quick`` runs one seed and two azimuths (a smoke run). Writes ``build/bench/onboard_kpp.json``.
 """
 from __future__ import annotations
 
@@ -28,8 +35,9 @@ from tqdm import tqdm
 
 from catalog.atomic import write_text_atomic
 from onboard import CraterMap
-from onboard.detect import CatalogPrior, CraterDetections, LidarDetectorConfig, detect_lidar, detect_stereo
-from onboard.geometry import Pose, map_to_rover
+from onboard.detect import (CatalogPrior, CraterDetections, LidarDetectorConfig, StereoCalibration, detect_lidar,
+                            detect_stereo, stereo_cloud)
+from onboard.geometry import Pose, map_to_rover, rover_to_map
 from sim.craters import Morphology, ProfileBank, stamp_crater
 from sim.rover import LidarConfig, StereoConfig, lidar_scan, stereo_pair
 from sim.terrain import Terrain, TerrainConfig, make_terrain
@@ -48,8 +56,10 @@ class KppConfig:
 
     target_degradation: degradation of the stamped crater (0 fresh .. 1 flat; 0.3 gives depth/D = 0.155).
     approach_deg: azimuths (map frame, CCW from +x) from which the rover looks at the crater.
-    seeds: terrain seeds per sensor (held out: tuning used seeds 0-11, 1000 and 2000-2001, the last two also in
-        the first report); 3 lidar / 2 stereo seeds x 4 azimuths = 12 / 8 views per cell.
+    seeds: report terrain seeds per sensor (held out: never used for tuning); 3 lidar / 2 stereo seeds x 4
+        azimuths = 12 / 8 views per cell.
+    tuning_seeds: the seeds detector parameters were tuned on (``--tune``; earlier rounds also used 6-11, 1000
+        and 2000-2001); disjoint from ``seeds``.
     patch_m / res_m: side and pixel of the synthetic patch around the crater.
     match_frac / match_min_m: a detection matches a crater when its centre is within max(match_min_m,
         match_frac * D) and its diameter within 50 %.
@@ -57,6 +67,9 @@ class KppConfig:
     sun_azimuth_deg / sun_incidence_deg: illumination of the stereo images.
     belief_error: (dx m, dy m, dheading deg) error of the pose belief given to the prior-guided runs, whose
         catalog is the truth table (D >= 3 m).
+    visible_min_returns / visible_radius_frac / visible_depth_frac: the target's bowl counts as visible when at
+        least visible_min_returns sensor returns lie within visible_radius_frac * R of its centre and at least
+        visible_depth_frac * its depth below the plain around it (median truth height 1.5-3 R from the centre).
     """
 
     diameters_m: tuple[float, ...] = (5.0, 10.0, 15.0, 20.0)
@@ -65,6 +78,8 @@ class KppConfig:
     approach_deg: tuple[float, ...] = (0.0, 90.0, 180.0, 270.0)
     seeds: dict[str, tuple[int, ...]] = field(default_factory=lambda: {"lidar": (3000, 3001, 3002),
                                                                        "stereo": (3000, 3001)})
+    tuning_seeds: dict[str, tuple[int, ...]] = field(default_factory=lambda: {"lidar": (0, 1, 2, 3, 4, 5),
+                                                                              "stereo": (0, 1, 2)})
     patch_m: float = 150.0
     res_m: float = 0.2
     match_frac: float = 0.25
@@ -73,6 +88,9 @@ class KppConfig:
     sun_azimuth_deg: float = 135.0
     sun_incidence_deg: float = 60.0
     belief_error: tuple[float, float, float] = (0.7, -0.7, 1.0)
+    visible_min_returns: int = 5
+    visible_radius_frac: float = 0.9
+    visible_depth_frac: float = 0.1
 
 
 def patch_with_crater(seed: int, diameter_m: float, config: KppConfig) -> Terrain:
@@ -114,11 +132,27 @@ def _truth_prior(terrain: Terrain, pose: Pose, config: KppConfig) -> CatalogPrio
     return CatalogPrior(CraterMap(cr.x_m, cr.y_m, cr.diameter_m, ids=cr.crater_id), belief, float(np.hypot(dx, dy)))
 
 
+def bowl_returns(points: np.ndarray, terrain: Terrain, pose: Pose, config: KppConfig) -> int:
+    """How many sensor returns ``points`` (N, 3, rover frame, m) lie inside the target's bowl and clearly below the
+    plain around it (see ``KppConfig.visible_*``), judged on the truth DEM."""
+    t = terrain.craters[terrain.craters.crater_id == TARGET_ID].iloc[0]
+    radius = 0.5 * float(t.diameter_m)
+    ang, rad = np.meshgrid(np.linspace(0.0, 2.0 * np.pi, 72, endpoint=False), radius * np.linspace(1.5, 3.0, 4))
+    plain = float(np.median(terrain.height_at(t.x_m + rad * np.cos(ang), t.y_m + rad * np.sin(ang))))
+    pts = np.asarray(points, float).reshape(-1, 3)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    xy = rover_to_map(pose, pts[:, :2])
+    z = pts[:, 2] + float(terrain.height_at(pose.x, pose.y))
+    inside = np.hypot(xy[:, 0] - t.x_m, xy[:, 1] - t.y_m) < config.visible_radius_frac * radius
+    return int(np.sum(inside & (z < plain - config.visible_depth_frac * float(t.depth_m))))
+
+
 def _detect(sensor: str, terrain: Terrain, pose: Pose, seed: int, config: KppConfig
-            ) -> dict[str, tuple[CraterDetections, float]]:
+            ) -> tuple[dict[str, tuple[CraterDetections, float]], np.ndarray]:
     """Simulate the sensor at ``pose``; run the blind and the prior-guided detector on the same data.
 
-    Returns {mode: (detections, CPU seconds of the detection in this process, i.e. the cost on one core)}.
+    Returns {mode: (detections, CPU seconds of the detection in this process, i.e. the cost on one core)} and the
+    sensor's point cloud (rover frame, m; the lidar returns or the stereo pair's triangulated SGBM cloud).
     """
     if sensor == "lidar":
         pts = lidar_scan(terrain, pose, LIDAR, seed=seed)
@@ -126,24 +160,28 @@ def _detect(sensor: str, terrain: Terrain, pose: Pose, seed: int, config: KppCon
     else:
         left, right, calib = stereo_pair(terrain, pose, StereoConfig(), config.sun_azimuth_deg,
                                          config.sun_incidence_deg, seed=seed)
+        pts = stereo_cloud(left, right, StereoCalibration.from_dict(calib))[0]
         run = lambda prior: detect_stereo(left, right, calib, prior=prior)  # noqa: E731
     out = {}
     for mode, prior in (("blind", None), ("guided", _truth_prior(terrain, pose, config))):
         t0 = time.process_time()
         dets = run(prior)
         out[mode] = (dets, time.process_time() - t0)
-    return out
+    return out, pts
 
 
 def evaluate_view(sensor: str, terrain: Terrain, pose: Pose, seed: int, config: KppConfig) -> dict[str, Any]:
     """Detect from ``pose`` (blind and prior-guided) and score against the truth: target found, its errors,
-    false alarms, time. Keys of the guided run carry a ``guided_`` prefix."""
+    false alarms, time, and whether its bowl was visible to the sensor. Keys of the guided run carry a ``guided_``
+    prefix."""
     cr = terrain.craters
     xy = map_to_rover(pose, cr[["x_m", "y_m"]].to_numpy())
     diam = cr["diameter_m"].to_numpy()
     target = int(np.flatnonzero(cr["crater_id"].to_numpy() == TARGET_ID)[0])
-    row: dict[str, Any] = {}
-    for mode, (dets, dt) in _detect(sensor, terrain, pose, seed, config).items():
+    runs, pts = _detect(sensor, terrain, pose, seed, config)
+    n_bowl = bowl_returns(pts, terrain, pose, config)
+    row: dict[str, Any] = {"bowl_returns": n_bowl, "visible": n_bowl >= config.visible_min_returns}
+    for mode, (dets, dt) in runs.items():
         pre = "" if mode == "blind" else "guided_"
         m = match(dets, xy, diam, config)
         hit = np.flatnonzero(m == target)
@@ -155,6 +193,7 @@ def evaluate_view(sensor: str, terrain: Terrain, pose: Pose, seed: int, config: 
             row[pre + "pos_err_m"] = float(np.hypot(dets.x_forward_m[k] - xy[target, 0],
                                                     dets.y_left_m[k] - xy[target, 1]))
             row[pre + "diam_err_m"] = float(abs(dets.diameter_m[k] - diam[target]))
+            row[pre + "diam_signed_m"] = float(dets.diameter_m[k] - diam[target])
     return row
 
 
@@ -176,9 +215,12 @@ def summarise(rows: list[dict[str, Any]], pre: str = "") -> dict[str, Any]:
         return {"n": 0}
     det = [r for r in rows if r[pre + "detected"]]
     pos, dia = [r[pre + "pos_err_m"] for r in det], [r[pre + "diam_err_m"] for r in det]
+    seen = [r[pre + "detected"] for r in rows if r["visible"]]
     return {"n": len(rows), "pd": float(np.mean([r[pre + "detected"] for r in rows])),
+            "n_visible": len(seen), "pd_visible": float(np.mean(seen)) if seen else None,
             "pos_err_p997_m": _p997(pos), "diam_err_p997_m": _p997(dia),
             "pos_err_median_m": float(np.median(pos)) if pos else None,
+            "diam_bias_median_m": float(np.median([r[pre + "diam_signed_m"] for r in det])) if det else None,
             "fa_per_scan": float(np.mean([r[pre + "false_alarms"] for r in rows])),
             "detect_ms_median": 1e3 * float(np.median([r[pre + "detect_s"] for r in rows]))}
 
@@ -248,8 +290,10 @@ def format_tables(result: dict[str, Any], config: KppConfig) -> str:
         for label, key in (("blind", None), ("prior-guided", "guided")):
             t, a = res["target_5_10m_within_15m"], res["all"]
             t, a = (t, a) if key is None else (t[key], a[key])
-            lines.append(f"{label:>12}: 5-10 m craters within 15 m: Pd {_fmt(t['pd'], '.2f')}, 3-sigma centre "
-                         f"{_fmt(t['pos_err_p997_m'], '.2f')} m, diameter {_fmt(t['diam_err_p997_m'], '.2f')} m; "
+            lines.append(f"{label:>12}: 5-10 m craters within 15 m: Pd {_fmt(t['pd'], '.2f')} (bowl visible in "
+                         f"{t['n_visible']}/{t['n']} views: Pd {_fmt(t['pd_visible'], '.2f')}), 3-sigma centre "
+                         f"{_fmt(t['pos_err_p997_m'], '.2f')} m, diameter {_fmt(t['diam_err_p997_m'], '.2f')} m "
+                         f"(median bias {_fmt(t['diam_bias_median_m'], '+.2f')} m); "
                          f"all cells: Pd {_fmt(a['pd'], '.2f')}, false alarms per scan {_fmt(a['fa_per_scan'], '.2f')}"
                          f"; detection {_fmt(a['detect_ms_median'], '.0f')} ms CPU median")
     if "stereo_failure_cases" in result:
@@ -268,6 +312,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m pipelines.bench.onboard", description=__doc__.splitlines()[0])
     parser.add_argument("--sensors", default="lidar,stereo", help="comma list of lidar,stereo")
     parser.add_argument("--quick", action="store_true", help="one seed and two approach azimuths per sensor")
+    parser.add_argument("--tune", action="store_true", help="run the tuning seeds instead of the held-out report seeds")
     parser.add_argument("--out", type=Path, default=OUT_JSON)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -276,6 +321,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"--sensors: expected lidar and/or stereo, got {args.sensors}", file=sys.stderr)
         return 2
     config = KppConfig()
+    if args.tune:
+        config = dataclasses.replace(config, seeds=config.tuning_seeds)
     if args.quick:
         config = dataclasses.replace(config, approach_deg=(0.0, 180.0),
                                      seeds={k: v[:1] for k, v in config.seeds.items()})

@@ -8,7 +8,7 @@ import pytest
 from test_detect_synthetic import SENSOR_HEIGHT_M, lidar_scan
 
 from onboard.detect import CloudDetectorConfig, CraterDetections, LidarDetectorConfig, detect_lidar
-from onboard.detect.cloud import blind_score_ok
+from onboard.detect.cloud import blind_accept
 from onboard.detect.rim_fit import RimFit
 from onboard.detect.stereo import StereoDetectorConfig
 
@@ -95,13 +95,32 @@ def test_config_is_honoured(scan):
     assert len(dets) == 1
 
 
-def test_far_blind_finds_need_a_higher_score():
+def test_far_shallow_blind_finds_are_rejected():
     config = CloudDetectorConfig()
 
-    def fit_at(x: float) -> RimFit:
-        return RimFit(cx=x, cy=0.0, radius=2.5, depth=0.8, z0=0.0, score=1.5 * config.min_score, sigma_xy=0.3,
+    def fit_at(x: float, depth: float) -> RimFit:
+        return RimFit(cx=x, cy=0.0, radius=2.5, depth=depth, z0=0.0, score=1.5 * config.min_score, sigma_xy=0.3,
                       sigma_radius=0.3, n_inside=20, n_points=200, at_bound=False)
-    assert blind_score_ok(fit_at(8.0), config, (0.0, 0.0))
-    assert blind_score_ok(fit_at(14.0), config, (0.0, 0.0))        # 4 m past the start: needs 1.4 x min_score
-    assert not blind_score_ok(fit_at(18.0), config, (0.0, 0.0))    # 8 m past: needs 1.8 x min_score
-    assert blind_score_ok(fit_at(18.0), StereoDetectorConfig().cloud, (0.0, 0.0))   # off for stereo
+    shallow, fair, bowl = 0.07 * 5.0, 0.09 * 5.0, 0.15 * 5.0    # depth / D 0.07 (an undulation), 0.09, 0.15
+    assert not blind_accept(fit_at(8.0, shallow), config, (0.0, 0.0))
+    assert blind_accept(fit_at(8.0, fair), config, (0.0, 0.0))         # near: only the blind floor applies
+    assert not blind_accept(fit_at(18.0, fair), config, (0.0, 0.0))    # far: the stricter floor
+    assert blind_accept(fit_at(18.0, bowl), config, (0.0, 0.0))
+    assert blind_accept(fit_at(18.0, shallow), StereoDetectorConfig().cloud, (0.0, 0.0))   # off for stereo
+
+
+def test_kpp_visibility_rule_counts_returns_inside_the_bowl():
+    """The KPP's 'bowl visible' rule: a near view sees the bowl; the same scan with the bowl's returns removed
+    does not."""
+    from onboard.geometry import map_to_rover
+    from pipelines.bench.onboard import LIDAR, KppConfig, bowl_returns, patch_with_crater, view_pose
+    from sim.rover import lidar_scan as sim_scan
+
+    config = KppConfig(patch_m=80.0)
+    terrain = patch_with_crater(seed=31, diameter_m=10.0, config=config)
+    pose = view_pose(10.0, near_rim_m=5.0, approach_deg=30.0)
+    pts = sim_scan(terrain, pose, LIDAR, seed=1)
+    assert bowl_returns(pts, terrain, pose, config) >= 50
+    centre = map_to_rover(pose, np.array([[0.0, 0.0]]))[0]
+    outside = np.hypot(pts[:, 0] - centre[0], pts[:, 1] - centre[1]) > 5.0
+    assert bowl_returns(pts[outside], terrain, pose, config) == 0

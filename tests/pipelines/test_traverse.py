@@ -49,7 +49,11 @@ def test_traverse_writes_summary_and_plots(build_root, sensors):
             assert KEYS | DIAGNOSTICS <= set(m)
             assert 0 <= m["position_err_median_m"] <= m["position_err_p997_m"] < 20.0
             assert m["tile_reads"] >= 1 and 0 <= m["fix_step"] <= cfg.steps + 1
-            assert 0 < m["heading_bound_3sigma_median_deg"] <= 3 * cfg.prior_sigma_deg + 1e-6
+            # the bound can only be looser than the prior grown by the odometry heading noise of every step
+            # (drift per metre, and the turn-proportional term for turns up to 3 sigma)
+            per_step = np.hypot(cfg.step_m * cfg.heading_noise_deg_per_m, cfg.odometry_drift * 3 * cfg.turn_sigma_deg)
+            grown = np.sqrt(cfg.prior_sigma_deg ** 2 + cfg.steps * per_step ** 2)
+            assert 0 < m["heading_bound_3sigma_median_deg"] <= 3 * grown + 1e-6
             assert 5.0 < m["distance_m"] < 7.0
     assert summary["lidar"]["pf"] == on_disk["lidar"]["pf"]
     for png in ("traverse.png", "error_vs_distance.png"):
