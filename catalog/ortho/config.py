@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 class FeatureConfig:
     """SIFT extraction and sequential matching (pycolmap, CPU).
 
-    max_num_features: cap on SIFT keypoints per frame (extraction time grows with it).
+    max_num_features: cap on SIFT keypoints per frame, largest scales kept (matching time grows with it).
     max_image_size: frames are downscaled so their longer side is at most this (px) before extraction;
         keypoints are reported in full-resolution pixels.
     sequential_overlap: each frame is matched with this many following frames.
@@ -45,7 +45,7 @@ class SfmConfig:
 class GeoregisterConfig:
     """Ground control from the orbital ortho-image and the bundle adjustment that uses it.
 
-    orbital_max_features: SIFT keypoints extracted on the orbital image.
+    orbital_max_features: cap on the SIFT keypoints kept from the orbital image (largest scales first).
     pass1_stride: pass 1 (whole-map matching + PnP, the expensive search) tries every this-many-th frame;
         the rest get control from footprint-windowed matching (all frames are tried if none succeeds).
     match_ratio: Lowe ratio for frame-to-orbital descriptor matching.
@@ -92,12 +92,16 @@ class MosaicConfig:
 
     res_m: ortho-mosaic spacing (m/px).
     feather_px: width (frame px) of the ramp that feathers each frame's border.
-    gsd_power: per-pixel weight ~ (ground sample distance)^-gsd_power: high values prefer the lowest frame.
+    gsd_power: per-pixel weight ~ (expected ground error)^-gsd_power: high values let the best frame dominate.
+    height_sigma_m: surface-height error (m) assumed in the expected ground error, which adds
+        height_sigma_m x tan(off-nadir angle) to the frame's resolution (max(GSD, res_m)) in quadrature;
+        larger values prefer nadir views more (1.0 beat 0.3 on dev site seed 3; 0 = resolution only).
     """
 
     res_m: float = 0.2
     feather_px: float = 48.0
     gsd_power: float = 12.0
+    height_sigma_m: float = 1.0
 
 
 @dataclass(frozen=True)

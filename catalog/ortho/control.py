@@ -17,10 +17,13 @@ import pycolmap
 
 from catalog.ortho.cameras import FramePose, Intrinsics
 from catalog.ortho.config import GeoregisterConfig
-from catalog.ortho.features import COLMAP_PIXEL_OFFSET
+from catalog.ortho.features import COLMAP_PIXEL_OFFSET, cap_features
 from catalog.ortho.rasters import GeoRaster
 
 log = logging.getLogger(__name__)
+
+# version of what orbital_features returns; part of the cache stamp so a change invalidates cached features
+ORBITAL_FEATURES_VERSION = 2
 
 
 @dataclass
@@ -67,6 +70,7 @@ def orbital_features(orbital: GeoRaster, dtm: GeoRaster, cfg: GeoregisterConfig,
     opts.max_image_size = max(img.shape)
     opts.sift.max_num_features = cfg.orbital_max_features
     kp, desc = pycolmap.Sift(opts, device=pycolmap.Device.cpu).extract(np.ascontiguousarray(img))
+    kp, desc = cap_features(kp, desc, kp[:, 2], cfg.orbital_max_features)
     x, y = orbital.colrow_to_xy(kp[:, 0] - COLMAP_PIXEL_OFFSET, kp[:, 1] - COLMAP_PIXEL_OFFSET)
     z = dtm.sample(x, y)
     ok = np.isfinite(z)

@@ -14,6 +14,8 @@ log = logging.getLogger(__name__)
 
 # COLMAP puts the centre of the top-left pixel at (0.5, 0.5); OpenCV (and our files) at (0, 0).
 COLMAP_PIXEL_OFFSET = 0.5
+# version of what extract_and_match writes; part of the resume key so a change invalidates cached databases
+FEATURES_VERSION = 2
 
 
 def reader_options(intrinsics: Intrinsics) -> pycolmap.ImageReaderOptions:
@@ -43,6 +45,7 @@ def extract_and_match(frames: list[Path], intrinsics: Intrinsics, database: Path
     pycolmap.extract_features(database, image_dir, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
                               reader_options=reader_options(intrinsics), extraction_options=extraction,
                               device=pycolmap.Device.cpu)
+    cap_database_features(database, cfg.max_num_features)
     counts = keypoint_counts(database)
     blank = [name for name in names if counts.get(name, 0) < cfg.min_keypoints]
     if blank:
@@ -57,6 +60,43 @@ def extract_and_match(frames: list[Path], intrinsics: Intrinsics, database: Path
     log.info("sequential matching (overlap %d)", cfg.sequential_overlap)
     pycolmap.match_sequential(database, matching_options=matching, pairing_options=pairing,
                               device=pycolmap.Device.cpu)
+
+
+def cap_features(kp: np.ndarray, desc: np.ndarray, scale: np.ndarray,
+                 max_features: int) -> tuple[np.ndarray, np.ndarray]:
+    """At most ``max_features`` keypoints and their descriptors; ``scale`` (px) is each keypoint's SIFT scale.
+
+    COLMAP's CPU SIFT only drops whole scale levels (finest first) and then adds a keypoint per extra
+    orientation, so it returns more than ``max_num_features``; this keeps the largest-scale keypoints,
+    the same preference, until the cap is met (order of the kept keypoints unchanged).
+    """
+    if len(kp) <= max_features:
+        return kp, desc
+    keep = np.sort(np.argsort(-scale, kind="stable")[:max_features])
+    return kp[keep], desc[keep]
+
+
+def cap_database_features(database: Path, max_features: int) -> None:
+    """Trim every image's keypoints and descriptors in ``database`` to ``max_features`` (``cap_features``)."""
+    with pycolmap.Database.open(database) as db:
+        images = db.read_all_images()
+        keypoints = {img.image_id: np.asarray(db.read_keypoints(img.image_id)) for img in images}
+        descriptors = {img.image_id: db.read_descriptors(img.image_id) for img in images}
+        trimmed = [i for i, kp in keypoints.items() if len(kp) > max_features]
+        for i in trimmed:
+            kp = keypoints[i]
+            # COLMAP keypoints are affine (x, y, a11, a12, a21, a22): SIFT scale = sqrt(|det A|)
+            scale = np.sqrt(np.abs(kp[:, 2] * kp[:, 5] - kp[:, 3] * kp[:, 4]))
+            kp, data = cap_features(kp, np.asarray(descriptors[i].data), scale, max_features)
+            keypoints[i] = np.ascontiguousarray(kp, np.float32)
+            descriptors[i] = pycolmap.FeatureDescriptors(descriptors[i].type, np.ascontiguousarray(data))
+        if trimmed:  # descriptors cannot be overwritten per image: rewrite them all
+            db.clear_descriptors()
+            for i, desc in descriptors.items():
+                db.write_descriptors(i, desc)
+            for i in trimmed:
+                db.update_keypoints(i, keypoints[i])
+    log.info("SIFT cap: %d of %d frames trimmed to %d keypoints", len(trimmed), len(images), max_features)
 
 
 def keypoint_counts(database: Path) -> dict[str, int]:

@@ -1,8 +1,10 @@
 """Ortho-rectification of the registered frames onto a map grid and per-pixel weighted blending.
 
 Each output pixel takes its height from the refined DEM, projects into every frame that sees it, and
-blends the samples with weight (ground sample distance)^-gsd_power x border feather, so the lowest,
-most nadir frame dominates and seams are feathered.  Frames are sampled from the image-pyramid level
+blends the samples with weight (expected ground error)^-gsd_power x border feather.  The expected error
+combines the frame's resolution (GSD, no better than the output spacing) with the displacement a height
+error causes under an oblique ray, so among frames that resolve the output grid the most nadir one
+dominates, otherwise the lowest; seams are feathered.  Frames are sampled from the image-pyramid level
 closest to the output spacing (no aliasing from the 0.08 m/px low frames).
 """
 from __future__ import annotations
@@ -74,16 +76,25 @@ def _window(pose: FramePose, intr: Intrinsics, grid: Grid, z_m: float, pad: int 
 
 
 def _project_window(pose: FramePose, intr: Intrinsics, grid: Grid, rows: slice, cols: slice,
-                    z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pixel (u, v) and depth (m) of the grid cells in a window (float32, separable in x and y)."""
+                    z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Pixel (u, v), depth (m) and tan(off-nadir angle of the viewing ray) of the grid cells in a window
+    (float32, separable in x and y)."""
     x = (grid.x_west + (np.arange(cols.start, cols.stop) + 0.5) * grid.res_m - pose.C[0]).astype(np.float32)
     y = (grid.y_north - (np.arange(rows.start, rows.stop) + 0.5) * grid.res_m - pose.C[1]).astype(np.float32)
     dz = z - np.float32(pose.C[2])
     R = pose.R.astype(np.float32)
     cam = [R[i, 0] * x[None, :] + R[i, 1] * y[:, None] + R[i, 2] * dz for i in range(3)]
     inv = 1.0 / np.where(np.abs(cam[2]) < 1e-6, np.float32(1e-6), cam[2])
+    tan_off_nadir = np.hypot(x[None, :], y[:, None]) / np.maximum(-dz, np.float32(1e-3))
     return (np.float32(intr.fx) * cam[0] * inv + np.float32(intr.cx),
-            np.float32(intr.fy) * cam[1] * inv + np.float32(intr.cy), cam[2])
+            np.float32(intr.fy) * cam[1] * inv + np.float32(intr.cy), cam[2], tan_off_nadir)
+
+
+def expected_error_m(gsd_m: np.ndarray, tan_off_nadir: np.ndarray, res_m: float, height_sigma_m: float) -> np.ndarray:
+    """Expected ground error (m) of a frame's sample: its resolution (GSD, but never finer than the output
+    spacing ``res_m``, which it is resampled to) and the horizontal displacement ``height_sigma_m`` x
+    tan(off-nadir angle) that a surface height error causes, added in quadrature."""
+    return np.hypot(np.maximum(gsd_m, np.float32(res_m)), np.float32(height_sigma_m) * tan_off_nadir)
 
 
 def orthorectify(frames: dict[str, Path], poses: dict[str, FramePose], intr: Intrinsics, dem: np.ndarray,
@@ -94,7 +105,7 @@ def orthorectify(frames: dict[str, Path], poses: dict[str, FramePose], intr: Int
     best = np.full(grid.shape, np.inf, np.float32)
     z_grid = heights_on(grid, dem, dem_grid)
     z_mean = float(np.nanmean(dem))
-    ref_gsd = min((p.C[2] - z_mean) / intr.fx for p in poses.values())
+    ref_error = max(min((p.C[2] - z_mean) / intr.fx for p in poses.values()), grid.res_m)
     for name in tqdm(sorted(poses, key=lambda n: -poses[n].C[2]), desc="ortho-rectify", leave=False):
         pose = poses[name]
         win = _window(pose, intr, grid, z_mean)
@@ -104,7 +115,7 @@ def orthorectify(frames: dict[str, Path], poses: dict[str, FramePose], intr: Int
         level = int(np.clip(np.floor(np.log2(grid.res_m / ((pose.C[2] - z_mean) / intr.fx))), 0, 6))
         img = _level_image(read_frame(frames[name]), level)
         scale = np.float32(2.0 ** level)
-        u, v, depth = _project_window(pose, intr, grid, rows, cols, z_grid[rows, cols])
+        u, v, depth, tan_off_nadir = _project_window(pose, intr, grid, rows, cols, z_grid[rows, cols])
         border = np.minimum(np.minimum(u, intr.width - 1 - u), np.minimum(v, intr.height - 1 - v))
         feather = np.clip(border / np.float32(cfg.feather_px), 0.0, 1.0)
         feather = feather * feather * (3 - 2 * feather)
@@ -114,7 +125,8 @@ def orthorectify(frames: dict[str, Path], poses: dict[str, FramePose], intr: Int
             continue
         sample = cv2.remap(img, (u + 0.5) / scale - 0.5, (v + 0.5) / scale - 0.5, cv2.INTER_LINEAR,
                            borderMode=cv2.BORDER_REPLICATE)
-        w = np.where(ok, feather * (np.maximum(gsd, 1e-6) / np.float32(ref_gsd)) ** np.float32(-cfg.gsd_power), 0)
+        error = expected_error_m(gsd, tan_off_nadir, grid.res_m, cfg.height_sigma_m)
+        w = np.where(ok, feather * (error / np.float32(ref_error)) ** np.float32(-cfg.gsd_power), 0)
         acc[rows, cols] += w * sample
         wsum[rows, cols] += w
         best[rows, cols] = np.where(ok, np.minimum(best[rows, cols], gsd), best[rows, cols])

@@ -20,8 +20,8 @@ import pycolmap
 from catalog.atomic import atomic_path, write_text_atomic
 from catalog.ortho.cameras import list_frames, read_intrinsics, write_cameras_json
 from catalog.ortho.config import OrthoConfig
-from catalog.ortho.features import extract_and_match, read_features
-from catalog.ortho.control import OrbitalFeatures, orbital_features
+from catalog.ortho.features import FEATURES_VERSION, extract_and_match, read_features
+from catalog.ortho.control import ORBITAL_FEATURES_VERSION, OrbitalFeatures, orbital_features
 from catalog.ortho.orthorectify import ground_footprint, orthorectify
 from catalog.ortho.rasters import GeoRaster, read_site_rasters, write_cog
 from catalog.ortho.georegister import georegister
@@ -45,8 +45,8 @@ def _colmap_log_level() -> Iterator[None]:
 
 def _stage_key(frames: list[Path], config: OrthoConfig) -> str:
     stamp = [(p.name, p.stat().st_size, int(p.stat().st_mtime)) for p in frames]
-    return json.dumps({"frames": stamp, "features": asdict(config.features), "sfm": asdict(config.sfm),
-                       "seed": config.seed})
+    return json.dumps({"version": FEATURES_VERSION, "frames": stamp, "features": asdict(config.features),
+                       "sfm": asdict(config.sfm), "seed": config.seed})
 
 
 def _sparse_model(frames: list[Path], intr, work: Path, config: OrthoConfig):
@@ -73,7 +73,8 @@ def _sparse_model(frames: list[Path], intr, work: Path, config: OrthoConfig):
 def _orbital_features(orbital: GeoRaster, dtm: GeoRaster, orbital_tif: Path, work: Path,
                       config: OrthoConfig) -> OrbitalFeatures:
     cache = work / "orbital_features.npz"
-    stamp = f"{Path(orbital_tif).resolve()}:{Path(orbital_tif).stat().st_mtime}:{asdict(config.georegister)}"
+    tif = Path(orbital_tif)
+    stamp = f"v{ORBITAL_FEATURES_VERSION}:{tif.resolve()}:{tif.stat().st_mtime}:{asdict(config.georegister)}"
     if cache.is_file():
         data = np.load(cache)
         if str(data["stamp"]) == stamp:

@@ -6,7 +6,8 @@ from ortho_scene import nadir_rotation
 
 from catalog.ortho.adjust import Observations
 from catalog.ortho.cameras import FramePose, Intrinsics, matrix_from_quat_wxyz, quat_wxyz_from_matrix
-from catalog.ortho.orthorectify import ground_footprint
+from catalog.ortho.features import cap_features
+from catalog.ortho.orthorectify import expected_error_m, ground_footprint
 from catalog.ortho.georegister import anchor_to_pnp, triangulate_midpoint
 from catalog.ortho.surface import Grid
 
@@ -68,3 +69,20 @@ def test_grid_covers_bounds_on_a_res_aligned_lattice():
     assert np.isclose(g.x_west / 0.2, round(g.x_west / 0.2)) and np.isclose(g.y_north / 0.2, round(g.y_north / 0.2))
     x, y = g.centres()
     assert x.shape == g.shape and x.max() + 0.1 >= 10.0 and y.min() - 0.1 <= -5.0
+
+
+def test_expected_error_prefers_a_nadir_view_once_the_output_grid_is_resolved():
+    # two frames finer than the 0.2 m grid: the more oblique one is worse; a coarse frame is worse still
+    err = expected_error_m(np.array([0.08, 0.15, 0.6]), np.array([0.4, 0.1, 0.0]), 0.2, 0.3)
+    assert err[1] < err[0] < err[2]
+    assert np.isclose(err[1], np.hypot(0.2, 0.03)) and np.isclose(err[2], 0.6)
+
+
+def test_cap_features_keeps_the_largest_scales_in_order():
+    rng = np.random.default_rng(0)
+    scale = rng.uniform(1, 10, 50)
+    kp, desc = np.arange(50)[:, None] * np.ones((1, 4)), np.arange(50)[:, None] * np.ones((1, 3))
+    ck, cd = cap_features(kp, desc, scale, 10)
+    assert len(ck) == len(cd) == 10 and np.all(np.diff(ck[:, 0]) > 0)
+    assert set(ck[:, 0].astype(int)) == set(np.argsort(-scale)[:10])
+    assert cap_features(kp, desc, scale, 60)[0] is kp

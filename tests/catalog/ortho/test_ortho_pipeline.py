@@ -16,6 +16,7 @@ from conftest import FAST
 
 from catalog.ortho import OrthoConfig, build_ortho
 from catalog.ortho.cameras import read_poses
+from catalog.ortho.features import keypoint_counts
 from pipelines.bench.ortho import pose_errors, registration_offsets
 
 
@@ -66,9 +67,9 @@ def test_ortho_aligns_with_the_true_texture_and_dem_matches_truth(built, scene):
     ok = np.isfinite(ortho) & np.isfinite(ref)
     assert ok.mean() > 0.5
     assert np.corrcoef(ortho[ok], ref[ok])[0, 1] > 0.9
-    offsets, rejected = registration_offsets(np.where(ok, ortho, np.nan), np.where(ok, ref, np.nan), tile_px=64)
-    assert len(offsets) > 20 and rejected <= 0.05 * len(offsets)
-    assert np.sqrt(np.mean(np.sum(offsets ** 2, axis=1))) * 0.2 < 0.1  # metres
+    shifts = registration_offsets(np.where(ok, ortho, np.nan), np.where(ok, ref, np.nan), tile_px=64)
+    assert len(shifts.offsets) > 20 and len(shifts.rejected) <= 0.05 * len(shifts.offsets)
+    assert np.sqrt(np.mean(np.sum(shifts.offsets ** 2, axis=1))) * 0.2 < 0.1  # metres
     dem, href = _truth_on(out / "dem.tif", "height", truth)
     ok = np.isfinite(dem) & np.isfinite(href)
     assert np.sqrt(np.mean((dem[ok] - href[ok]) ** 2)) < 0.5
@@ -81,6 +82,13 @@ def test_registration_with_control_residuals_above_threshold_is_rejected(built, 
     with pytest.raises(ValueError, match=r"georegistration rejected: control residual RMS above 0.01 m in frames "
                                          r"frame_0000\.png"):
         build_ortho(root / "descent", root / "orbital" / "nac.tif", root / "orbital" / "dtm.tif", out, strict)
+
+
+def test_sift_caps_are_honoured(built):
+    out, _ = built
+    counts = keypoint_counts(out / "work" / "database.db")
+    assert max(counts.values()) <= FAST.features.max_num_features
+    assert len(np.load(out / "work" / "orbital_features.npz")["xyz"]) <= FAST.georegister.orbital_max_features
 
 
 def test_rerun_resumes_from_the_work_directory(built, scene, caplog):
