@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 SITE    ?= demo
 export PYTHONHASHSEED := 0
 
-.PHONY: demo test test-all train eval-detect map qa traverse datasets \
+.PHONY: demo test test-all train train-lola eval-detect map qa traverse datasets \
         bench-loc bench-sim bench-ortho bench-map bench-onboard bench-traverses bench clean
 
 $(STAMP): pyproject.toml
@@ -28,6 +28,9 @@ test-all: $(STAMP)      ## every test, slow ones included
 ## Ground side.
 train: $(STAMP)         ## retrain the crater CNN into models/ (CPU, <= 45 min)
 	$(PY) -m catalog.detect.train --out models/crater_cnn
+
+train-lola: $(STAMP)    ## retrain the LOLA global-DEM rim scorer on 0-90 E vs Head 2010 (CPU, ~10 min)
+	$(PY) -m catalog.detect.global_dem_train --lola ../shared/data/lola --out models/lola_rim_scorer
 
 eval-detect: $(STAMP)   ## detector precision/recall on held-out sim sites, NAC validation tiles and LOLA
 	$(PY) -m catalog.detect.evaluate --out build/bench/detect.json

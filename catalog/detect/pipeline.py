@@ -20,6 +20,7 @@ from pyproj import CRS
 from catalog.detect.classical_dem import DemDetectorConfig, detect_dem_craters
 from catalog.detect.classical_image import ImageDetectorConfig, detect_image_craters
 from catalog.detect.fusion import FusionConfig, fuse
+from catalog.detect.global_dem import GlobalDemConfig, detect_global_dem_craters
 from catalog.detect.grid import MIN_X_SCALE, PixelGrid
 from catalog.detect.measure import Depths, MeasureConfig, combine_depths, dtm_depths, shadow_depths
 from catalog.detect.rim import ImageRimConfig, fit_image_rims
@@ -41,8 +42,9 @@ class DetectConfig:
     """Configuration of the whole detection.
 
     dem / image / fusion / measure: the stages' settings.
-    global_dem: DEM detector settings for global (360-degree) bin-averaged grids such as LOLA LDEM:
-        rim offset 0.6 px and confidence >= 0.4, tuned on LDEM_4 0-90 E vs Head 2010 (90-180 E held out).
+    global_dem: detector for global (360-degree) bin-averaged grids such as LOLA LDEM: circle hypotheses from
+        the scale space scored by a small learned polar-profile network (see ``catalog.detect.global_dem``;
+        trained on LDEM_4 0-90 E vs Head 2010, 90-180 E held out).
     cnn_weights: CNN weights file; None = ``catalog.detect.cnn.DEFAULT_WEIGHTS``.
     cnn_flip_tta: accuracy-vs-speed switch of the CNN: average over the four image flips (True; on
         the NAC validation tiles +2.5 F1 points for ~2x the CNN time, see docs/benchmarks/detect.md).
@@ -64,8 +66,7 @@ class DetectConfig:
     """
 
     dem: DemDetectorConfig = field(default_factory=DemDetectorConfig)
-    global_dem: DemDetectorConfig = field(default_factory=lambda: DemDetectorConfig(rim_offset_px=0.6,
-                                                                                    min_confidence=0.4))
+    global_dem: GlobalDemConfig = field(default_factory=GlobalDemConfig)
     image: ImageDetectorConfig = field(default_factory=ImageDetectorConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
     measure: MeasureConfig = field(default_factory=MeasureConfig)
@@ -126,8 +127,11 @@ def _detect_dem(dem: np.ndarray, grid: PixelGrid, config: DetectConfig) -> pd.Da
     pad = int(round(config.wrap_pad_fraction * height.shape[1])) if grid.wraps else 0
     if pad:
         height = np.pad(height, ((0, 0), (pad, pad)), mode="wrap")
-    settings = config.global_dem if grid.wraps else config.dem
-    found = detect_dem_craters(height, settings, x_scale=x_scale, source="dem", resolution_m=grid.resolution_m)
+    if grid.wraps:
+        found = detect_global_dem_craters(height, config.global_dem, x_scale=x_scale, source="dem",
+                                          resolution_m=grid.resolution_m)
+    else:
+        found = detect_dem_craters(height, config.dem, x_scale=x_scale, source="dem", resolution_m=grid.resolution_m)
     if pad:
         found["image_col_px"] -= pad
         inside = (found["image_col_px"] >= -0.5) & (found["image_col_px"] < grid.shape[1] - 0.5)

@@ -26,6 +26,8 @@ class ScaleSpaceConfig:
     noise_sigmas: a peak must also exceed this many robust standard deviations (1.4826 MAD) of its
         DoG image, the scale's noise floor, so noisy DTMs do not turn into pits (3.0).
     noise_sample_step: the MAD is computed on every n-th pixel in each axis (4).
+    scale_extrema_only: keep only peaks that are also maxima across scale (True); False keeps every
+        spatial maximum of every scale, several diameter hypotheses per site for overlapping craters.
     """
 
     d_min_px: float = 8.0
@@ -35,6 +37,7 @@ class ScaleSpaceConfig:
     min_response: float = 0.006
     noise_sigmas: float = 3.0
     noise_sample_step: int = 4
+    scale_extrema_only: bool = True
 
 
 def blur(image: np.ndarray, sigma: float, x_scale: np.ndarray | None = None) -> np.ndarray:
@@ -107,7 +110,9 @@ def depression_candidates(height: np.ndarray, config: ScaleSpaceConfig = ScaleSp
             peak = (cur >= threshold) & (cur >= cv2.dilate(cur, kernel))
             rows, cols = np.nonzero(peak)
             resp = cur[rows, cols]
-            keep = (resp > prev[rows, cols]) & (resp >= nxt[rows, cols])
+            keep = np.ones(rows.size, bool)
+            if config.scale_extrema_only:
+                keep &= (resp > prev[rows, cols]) & (resp >= nxt[rows, cols])
             if valid is not None:
                 keep &= valid[np.minimum(rows * 2 ** level, valid.shape[0] - 1),
                               np.minimum(cols * 2 ** level, valid.shape[1] - 1)]

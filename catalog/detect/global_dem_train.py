@@ -1,0 +1,208 @@
+"""``python -m catalog.detect.global_dem_train``: train the global-DEM rim scorer on LOLA LDEM_4 vs Head 2010.
+
+Hypotheses come from :func:`catalog.detect.global_dem.candidate_circles` on the whole (wrap-padded)
+grid; those centred in the training longitudes with |lat| <= ``max_abs_lat`` are labelled positive
+when they match any Head et al. (2010) crater under the project's rule (centre <= 0.25 D, |dD| <=
+0.25 D, floors 1.5 px, on the sphere), negative otherwise; several hypotheses may match one crater.
+Only the eastern hemisphere has a catalog, and the default trains on 0-90 E so that 90-180 E stays
+a held-out check (the western hemisphere is the acceptance hold-out). Augmentation: random ray
+rotation and mirror. Everything random draws from ``--seed``.
+
+Reproduce the shipped weights (about 5-10 min on 2 CPU cores)::
+
+    python -m catalog.detect.global_dem_train --lola ../shared/data/lola --out models/lola_rim_scorer
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+from torch import nn
+
+from catalog.atomic import write_text_atomic
+from catalog.detect.classical_dem import fill_nodata
+from catalog.detect.eval_sets import lola_scene
+from catalog.detect.global_dem import (
+    GlobalDemConfig,
+    candidate_circles,
+    polar_profiles,
+    prepare_global_height,
+)
+from catalog.detect.global_dem_model import (
+    RimScorer,
+    ScorerConfig,
+    log_diameter,
+    save_scorer,
+)
+from catalog.detect.grid import PixelGrid
+from catalog.detect.matching import MatchConfig
+from catalog.detect.scale_space import pyramid
+
+LOG = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training settings (chosen with 0-60 E for training and 60-90 E for validation).
+
+    train_lon / val_lon: longitude ranges (degrees E) of the training and (optional) validation hypotheses.
+    max_abs_lat: hypotheses beyond this latitude are not used (62; the scoring cut is 60).
+    epochs / batch / lr / weight_decay: Adam schedule (20 / 256 / 2e-3 / 1e-4).
+    pos_weight_power: positives weigh (n_neg / n_pos) ** power in the BCE loss (0.5).
+    seed: torch and numpy seed (0). threads: torch CPU threads (1; the machine is shared).
+    scorer: network shape (:class:`ScorerConfig`).
+    """
+
+    train_lon: tuple[float, float] = (0.0, 90.0)
+    val_lon: tuple[float, float] | None = None
+    max_abs_lat: float = 62.0
+    epochs: int = 20
+    batch: int = 256
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    pos_weight_power: float = 0.5
+    seed: int = 0
+    threads: int = 1
+    scorer: ScorerConfig = field(default_factory=ScorerConfig)
+
+
+@dataclass(frozen=True)
+class Hypotheses:
+    """Circle hypotheses of the LOLA grid (k, 3: col, row, D px), their polar images, labels and lon/lat."""
+
+    circles: np.ndarray
+    polar: np.ndarray
+    label: np.ndarray
+    lon_deg: np.ndarray
+    lat_deg: np.ndarray
+
+
+def lola_hypotheses(lola_dir: Path, config: GlobalDemConfig | None = None, pad_fraction: float = 0.125,
+                    match: MatchConfig | None = None) -> Hypotheses:
+    """All hypotheses on LDEM_4 (heights in pixel units, polar rows blanked, date line wrap-padded, as
+    the detection pipeline prepares global grids), labelled against the Head 2010 catalog (defaults: the
+    detector's ``GlobalDemConfig()`` and the project's ``MatchConfig()``)."""
+    config = config or GlobalDemConfig()
+    match = match or MatchConfig()
+    scene = lola_scene(lola_dir, (0.0, 180.0))
+    grid = PixelGrid.build(scene.dem.shape, transform=scene.transform, crs=scene.crs)
+    height, x_scale, pad = prepare_global_height(scene.dem, grid, pad_fraction)
+    filled, valid = fill_nodata(height, "LDEM_4")
+    levels = pyramid(filled, 12)
+    circles = candidate_circles(levels, valid, config, x_scale, grid.resolution_m)
+    polar = polar_profiles(levels, circles, grid.resolution_m, x_scale, config.polar)
+    circles[:, 0] -= pad
+    inside = (circles[:, 0] >= -0.5) & (circles[:, 0] < grid.shape[1] - 0.5)
+    circles, polar = circles[inside], polar[inside]
+    px_per_deg = grid.shape[1] / 360.0
+    lon = (circles[:, 0] + 0.5) / px_per_deg
+    lat = 90.0 - (circles[:, 1] + 0.5) / px_per_deg
+    label = _matches_any(scene.metric(circles), scene.metric(scene.truth), match)
+    LOG.info("%d hypotheses, %d match a Head crater", len(circles), int(label.sum()))
+    return Hypotheses(circles, polar, label, lon, lat)
+
+
+def _matches_any(det: np.ndarray, truth: np.ndarray, match: MatchConfig) -> np.ndarray:
+    """(k,) bool: the hypothesis matches some true crater (3-D centre + D, ground px) under the circle rule."""
+    tree = cKDTree(truth[:, :3])
+    out = np.zeros(len(det), bool)
+    reach = np.maximum(det[:, 3] * match.tol / (1.0 - match.tol), match.floor_px) + 1e-9
+    for k, near in enumerate(tree.query_ball_point(det[:, :3], reach)):
+        if not near:
+            continue
+        t = truth[near]
+        tol = np.maximum(match.tol * t[:, 3], match.floor_px)
+        out[k] = bool(np.any((np.linalg.norm(t[:, :3] - det[k, :3], axis=1) <= tol)
+                             & (np.abs(t[:, 3] - det[k, 3]) <= tol)))
+    return out
+
+
+def _select(h: Hypotheses, lon_range: tuple[float, float], max_abs_lat: float) -> np.ndarray:
+    return (h.lon_deg >= lon_range[0]) & (h.lon_deg < lon_range[1]) & (np.abs(h.lat_deg) <= max_abs_lat)
+
+
+def average_precision(score: np.ndarray, label: np.ndarray) -> float:
+    """Mean precision at each positive, hypotheses ranked by decreasing score."""
+    order = np.argsort(-score, kind="stable")
+    hits = label[order]
+    precision = np.cumsum(hits) / np.arange(1, hits.size + 1)
+    return float(precision[hits].mean()) if hits.any() else float("nan")
+
+
+def train_scorer(h: Hypotheses, config: TrainConfig = TrainConfig()) -> tuple[RimScorer, dict]:
+    """Train a :class:`RimScorer` on the hypotheses in ``config.train_lon``; returns it and a history."""
+    torch.manual_seed(config.seed)
+    torch.set_num_threads(config.threads)
+    rng = np.random.default_rng(config.seed)
+    train = np.flatnonzero(_select(h, config.train_lon, config.max_abs_lat))
+    val = np.flatnonzero(_select(h, config.val_lon, config.max_abs_lat)) if config.val_lon else np.zeros(0, int)
+    if not h.label[train].any():
+        raise ValueError(f"train_lon: no hypothesis in {config.train_lon} matches a catalogued crater")
+    polar = torch.from_numpy(h.polar)
+    label = torch.from_numpy(h.label.astype(np.float32))
+    size = torch.from_numpy(log_diameter(h.circles[:, 2]))
+    positive = h.label[train].mean()
+    loss_fn = nn.BCEWithLogitsLoss(pos_weight=torch.tensor(((1 - positive) / positive) ** config.pos_weight_power))
+    model = RimScorer(config.scorer)
+    optimiser = torch.optim.Adam(model.parameters(), config.lr, weight_decay=config.weight_decay)
+    history = []
+    for epoch in range(config.epochs):
+        start, total = time.perf_counter(), 0.0
+        model.train()
+        rng.shuffle(train)
+        for i in range(0, train.size, config.batch):
+            j = train[i:i + config.batch]
+            x = torch.roll(polar[j], int(rng.integers(config.scorer.n_rays)), 1)
+            if rng.random() < 0.5:
+                x = torch.flip(x, [1])
+            loss = loss_fn(model(x, size[j]), label[j])
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+            total += loss.item() * j.size
+        record = {"epoch": epoch + 1, "loss": total / train.size, "seconds": round(time.perf_counter() - start, 1)}
+        if val.size:
+            record["val_ap"] = average_precision(model.score(h.polar[val], h.circles[val, 2]), h.label[val])
+        history.append(record)
+        LOG.info("epoch %s", record)
+    info = {"n_train": int(train.size), "n_train_positive": int(h.label[train].sum()), "n_val": int(val.size),
+            "history": history}
+    return model, info
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Build the hypotheses, train, write ``OUT/lola_rim_scorer.pt`` and ``OUT/training.json``."""
+    parser = argparse.ArgumentParser(prog="python -m catalog.detect.global_dem_train", description=__doc__.splitlines()[0])
+    parser.add_argument("--lola", type=Path, default=Path("../shared/data/lola"), help="folder with LDEM_4.LBL + Head csv")
+    parser.add_argument("--out", type=Path, default=Path("models/lola_rim_scorer"), help="output folder")
+    parser.add_argument("--train-lon", type=float, nargs=2, default=TrainConfig.train_lon, metavar=("W", "E"))
+    parser.add_argument("--val-lon", type=float, nargs=2, default=None, metavar=("W", "E"))
+    parser.add_argument("--epochs", type=int, default=TrainConfig.epochs)
+    parser.add_argument("--seed", type=int, default=TrainConfig.seed)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    if not (args.lola / "LDEM_4.LBL").is_file():
+        raise SystemExit(f"error: --lola: {args.lola / 'LDEM_4.LBL'} not found")
+    config = TrainConfig(train_lon=tuple(args.train_lon), val_lon=tuple(args.val_lon) if args.val_lon else None,
+                         epochs=args.epochs, seed=args.seed)
+    start = time.perf_counter()
+    hypotheses = lola_hypotheses(args.lola)
+    model, info = train_scorer(hypotheses, config)
+    info.update({"config": asdict(config), "train_seconds": round(time.perf_counter() - start),
+                 "data": "LOLA LDEM_4 (4 px/deg) vs Head et al. 2010 craters >= 20 km"})
+    args.out.mkdir(parents=True, exist_ok=True)
+    save_scorer(model, args.out / "lola_rim_scorer.pt", info)
+    write_text_atomic(args.out / "training.json", json.dumps(info, indent=2) + "\n")
+    print(json.dumps({k: info[k] for k in ("n_train", "n_train_positive", "train_seconds")}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,159 @@
+"""Global-DEM detector (km-scale grids such as LOLA LDEM): hypotheses, polar images, scorer, detection."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from catalog.detect.classical_dem import fresh_depth_ratio
+from catalog.detect.global_dem import (
+    DEFAULT_SCORER_WEIGHTS,
+    GlobalDemConfig,
+    PolarConfig,
+    candidate_circles,
+    detect_global_dem_craters,
+    polar_profiles,
+)
+from catalog.detect.global_dem_model import (
+    RimScorer,
+    ScorerConfig,
+    load_scorer,
+    save_scorer,
+)
+from catalog.detect.global_dem_train import _matches_any, average_precision
+from catalog.detect.matching import MatchConfig
+from catalog.detect.scale_space import ScaleSpaceConfig, depression_candidates, pyramid
+
+RES_M = 7580.0  # LDEM_4 pixel height
+
+
+def crater_field(shape: tuple[int, int], craters: list[tuple[float, float, float]], res_m: float = RES_M,
+                 seed: int = 0, noise: float = 0.02, tilt: float = 0.0) -> np.ndarray:
+    """Height (pixel units) with fresh-shaped craters (col, row, D px): parabolic bowl of Pike depth,
+    rim 0.3 x depth, ejecta falling as r^-3; plus white noise (pixel units) and a plane tilt (per column)."""
+    rows, cols = np.mgrid[0:shape[0], 0:shape[1]].astype(float)
+    height = tilt * cols + np.random.default_rng(seed).normal(0.0, noise, shape)
+    for c, r, d in craters:
+        depth = float(fresh_depth_ratio(d * res_m)) * d
+        rim = 0.3 * depth
+        rho = np.hypot(cols - c, rows - r) / (d / 2.0)
+        height += np.where(rho < 1.0, (depth + rim) * rho ** 2 - depth, rim * np.maximum(rho, 1.0) ** -3)
+    return height.astype(np.float32)
+
+
+CRATERS = [(40.0, 40.0, 12.0), (100.0, 50.0, 24.0), (70.0, 110.0, 40.0), (88.0, 124.0, 18.0)]
+
+
+def _matched(circles: np.ndarray, truth: tuple[float, float, float], tol: float = 0.25) -> bool:
+    off = np.hypot(circles[:, 0] - truth[0], circles[:, 1] - truth[1])
+    return bool(np.any((off <= tol * truth[2]) & (np.abs(circles[:, 2] - truth[2]) <= tol * truth[2])))
+
+
+def test_spatial_maxima_give_more_hypotheses_than_scale_extrema():
+    height = crater_field((160, 160), CRATERS)
+    strict = depression_candidates(height, ScaleSpaceConfig())
+    dense = depression_candidates(height, ScaleSpaceConfig(scale_extrema_only=False))
+    assert len(dense) > len(strict)
+    assert all(_matched(dense[:, :3], c) for c in CRATERS)
+
+
+def test_candidates_cover_overlapping_craters():
+    height = crater_field((160, 160), CRATERS)
+    levels = pyramid(height, 12)
+    circles = candidate_circles(levels, np.ones(height.shape, bool), GlobalDemConfig(), None, RES_M)
+    assert circles.shape[1] == 3 and np.all(circles[:, 2] >= GlobalDemConfig().scale_space.d_min_px)
+    for crater in CRATERS:
+        assert _matched(circles, crater), crater
+
+
+def test_polar_profile_of_a_bowl_is_plane_free_and_round():
+    tilted = crater_field((120, 120), [(60.0, 60.0, 30.0)], noise=0.0, tilt=0.3)
+    polar = polar_profiles(pyramid(tilted, 12), np.array([[60.0, 60.0, 30.0]]), RES_M)
+    config = PolarConfig()
+    assert polar.shape == (1, config.n_rays, config.n_samples)
+    radial = polar[0].mean(axis=0)
+    # floor about one fresh depth below the surroundings, outer half at zero, every ray alike
+    assert -1.3 < radial[0] < -0.8
+    assert abs(np.median(polar[0][:, config.n_samples // 2:])) < 0.05
+    assert polar[0].std(axis=0).max() < 0.1
+
+
+def test_anisotropic_pixels_make_rays_circular_on_the_ground():
+    # a crater on a grid whose pixels are half as wide as tall: D = 30 px along a column, 60 along a row
+    rows, cols = np.mgrid[0:120, 0:200].astype(float)
+    rho = np.hypot((cols - 100.0) / 2.0, rows - 60.0) / 15.0
+    height = np.where(rho < 1.0, rho ** 2 - 1.0, 0.0).astype(np.float32)
+    polar = polar_profiles(pyramid(height, 12), np.array([[100.0, 60.0, 30.0]]), RES_M,
+                           x_scale=np.full(120, 0.5))
+    assert polar[0].std(axis=0).max() < 0.05
+
+
+def test_scorer_is_invariant_to_ray_rotation_and_mirror():
+    torch.manual_seed(0)
+    model = RimScorer(ScorerConfig())
+    polar = np.random.default_rng(1).normal(size=(5, 32, 24)).astype(np.float32)
+    d = np.array([8.0, 10.0, 20.0, 40.0, 80.0])
+    base = model.score(polar, d)
+    np.testing.assert_allclose(model.score(np.roll(polar, 7, axis=1), d), base, atol=1e-5)
+    np.testing.assert_allclose(model.score(polar[:, ::-1], d), base, atol=1e-5)
+    assert np.all((base > 0) & (base < 1))
+
+
+def test_scorer_round_trip(tmp_path):
+    torch.manual_seed(0)
+    model = RimScorer(ScorerConfig(channels=4, hidden=8))
+    path = tmp_path / "scorer.pt"
+    save_scorer(model, path, {"note": "test"})
+    loaded = load_scorer(path)
+    polar = np.random.default_rng(2).normal(size=(3, 32, 24)).astype(np.float32)
+    np.testing.assert_allclose(loaded.score(polar, np.full(3, 12.0)), model.score(polar, np.full(3, 12.0)))
+    with pytest.raises(FileNotFoundError, match="missing.pt"):
+        load_scorer(tmp_path / "missing.pt")
+
+
+def test_matches_any_allows_several_hypotheses_per_crater():
+    truth = np.array([[0.0, 0.0, 0.0, 20.0], [100.0, 0.0, 0.0, 10.0]])
+    det = np.array([[1.0, 0.0, 0.0, 22.0], [0.0, 4.0, 0.0, 18.0], [0.0, 0.0, 0.0, 30.0], [100.0, 3.5, 0.0, 10.0]])
+    np.testing.assert_array_equal(_matches_any(det, truth, MatchConfig()), [True, True, False, False])
+
+
+def test_average_precision_ranks():
+    assert average_precision(np.array([0.9, 0.8, 0.1]), np.array([True, True, False])) == pytest.approx(1.0)
+    assert average_precision(np.array([0.9, 0.8, 0.1]), np.array([False, True, True])) == pytest.approx(
+        (1 / 2 + 2 / 3) / 2)
+
+
+def test_detect_requires_resolution():
+    with pytest.raises(ValueError, match="resolution_m"):
+        detect_global_dem_craters(np.zeros((64, 64), np.float32), resolution_m=None)
+
+
+@pytest.mark.skipif(not DEFAULT_SCORER_WEIGHTS.is_file(), reason="global-DEM scorer weights not built")
+def test_shipped_scorer_finds_fresh_craters_and_not_noise():
+    height = crater_field((160, 160), CRATERS, seed=3)
+    found = detect_global_dem_craters(height, resolution_m=RES_M)
+    circles = found[["image_col_px", "image_row_px", "image_diameter_px"]].to_numpy(float)
+    assert sum(_matched(circles, c) for c in CRATERS) >= 3
+    flat = detect_global_dem_craters(crater_field((160, 160), [], seed=4), resolution_m=RES_M)
+    assert len(flat) == 0
+    assert set(found.columns) >= {"image_col_px", "depth_px", "sigma_xy_px", "confidence"}
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not DEFAULT_SCORER_WEIGHTS.is_file(), reason="global-DEM scorer weights not built")
+def test_lola_tuning_half_scores(shared_data):
+    """LDEM_4 0-90 E (the scorer's training half, so optimistic) vs Head 2010: measured P 0.96 / R 0.75."""
+    from catalog.detect.global_dem_eval import detect_lola, score_lola
+    found = detect_lola(shared_data / "lola")
+    scores = score_lola(found, shared_data / "lola", (0.0, 90.0))
+    assert scores["n_truth"] == 158
+    assert scores["recall"] >= 0.70 and scores["precision"] >= 0.85
+
+
+def test_candidates_stay_clear_of_invalid_rows():
+    height = crater_field((160, 160), CRATERS)
+    valid = np.ones(height.shape, bool)
+    valid[:30] = False  # e.g. blanked polar rows
+    circles = candidate_circles(pyramid(height, 12), valid, GlobalDemConfig(), None, RES_M)
+    assert len(circles) and np.all(circles[:, 1] - circles[:, 2] / 2.0 >= 29.0)
+    assert _matched(circles, CRATERS[2])
