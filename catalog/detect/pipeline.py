@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import logging
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -48,6 +49,10 @@ class DetectConfig:
     cnn_weights: CNN weights file; None = ``catalog.detect.cnn.DEFAULT_WEIGHTS``.
     cnn_flip_tta: accuracy-vs-speed switch of the CNN: average over the four image flips (True; on
         the NAC validation tiles +2.5 F1 points for ~2x the CNN time, see docs/benchmarks/detect.md).
+    cnn_threads: torch threads of the CNN (1: on this kind of machine a second torch thread mostly idles, and
+        the CNN runs beside the classical detectors instead, see ``cnn_beside_classical``).
+    cnn_beside_classical: run the CNN in a second thread while the classical detectors run (True); torch,
+        OpenCV and NumPy release the GIL, so on two cores the fused wall time approaches the slower of the two.
     cnn_candidate_confidence: the CNN reports detections from this calibrated confidence (0.2); those
         under ``fusion.cnn_solo_min_confidence`` survive only when a classical detector confirms them
         (tuned on NAC training tiles and sim seeds 100-102).
@@ -72,6 +77,8 @@ class DetectConfig:
     measure: MeasureConfig = field(default_factory=MeasureConfig)
     cnn_weights: Path | None = None
     cnn_flip_tta: bool = True
+    cnn_threads: int = 1
+    cnn_beside_classical: bool = True
     cnn_candidate_confidence: float = 0.2
     min_confidence: float = 0.0
     default_sigma_xy: float = 0.05
@@ -83,9 +90,10 @@ class DetectConfig:
 
 
 @functools.lru_cache(maxsize=2)
-def load_cnn(weights: Path | None = None) -> tuple[object | None, str]:
-    """``(CnnDetector, "")`` for ``weights`` (None = the default weights), or ``(None, reason)`` when the CNN
-    module or its weights are missing. Cached, so a missing CNN is looked for (and logged) once."""
+def load_cnn(weights: Path | None = None, threads: int | None = None) -> tuple[object | None, str]:
+    """``(CnnDetector, "")`` for ``weights`` (None = the default weights) using ``threads`` torch threads (None:
+    torch's default), or ``(None, reason)`` when the CNN module or its weights are missing. Cached, so a
+    missing CNN is looked for (and logged) once."""
     try:
         from catalog.detect.cnn import DEFAULT_WEIGHTS, CnnDetector  # torch is heavy: import on first use
     except ImportError as exc:
@@ -93,7 +101,7 @@ def load_cnn(weights: Path | None = None) -> tuple[object | None, str]:
     else:
         path = Path(weights) if weights is not None else DEFAULT_WEIGHTS
         if path.is_file():
-            return CnnDetector(path), ""
+            return CnnDetector(path, threads=threads), ""
         reason = f"{path}: CNN weights not found (run `make train`)"
     LOG.warning("CNN detector unavailable: %s; method 'fused' uses the classical detectors only", reason)
     return None, reason
@@ -101,7 +109,7 @@ def load_cnn(weights: Path | None = None) -> tuple[object | None, str]:
 
 def _run_cnn(image: np.ndarray, resolution_m: float, config: DetectConfig, required: bool) -> pd.DataFrame | None:
     """CNN detections, or None when the CNN is unavailable and not ``required`` (ValueError when it is)."""
-    detector, reason = load_cnn(config.cnn_weights)
+    detector, reason = load_cnn(config.cnn_weights, config.cnn_threads)
     if detector is None:
         if required:
             raise ValueError(f"method: 'cnn' is unavailable ({reason})")
@@ -226,21 +234,25 @@ def detect_craters(image: np.ndarray | None = None, dem: np.ndarray | None = Non
     with_lonlat = grid.crs is not None
     tables: dict[str, pd.DataFrame] = {}
     azimuth, incidence = sun_azimuth_deg, sun_incidence_deg
-    if image is not None:
-        image = np.asarray(image)
-        if method in ("fused", "cnn"):
-            cnn = _run_cnn(image, grid.resolution_m, config, required=method == "cnn")
-            if cnn is not None:
-                tables["cnn"] = cnn
-        if method in ("fused", "classical"):
-            found = detect_image_craters(image, sun_azimuth_deg, sun_incidence_deg, config.image)
+    if dem is not None and not np.isfinite(dem).any():
+        raise ValueError("dem: no valid (finite) heights")
+    use_cnn = image is not None and method in ("fused", "cnn")
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        pending = None
+        if use_cnn:
+            image = np.asarray(image)
+            pending = pool.submit(_run_cnn, image, grid.resolution_m, config, method == "cnn")
+            if not config.cnn_beside_classical:
+                pending.result()
+        if image is not None and method in ("fused", "classical"):
+            found = detect_image_craters(np.asarray(image), sun_azimuth_deg, sun_incidence_deg, config.image)
             tables["shadow"] = found.craters
             azimuth, incidence = found.sun_azimuth_deg, found.sun_incidence_deg
-    if dem is not None:
-        if not np.isfinite(dem).any():
-            raise ValueError("dem: no valid (finite) heights")
-        if method in ("fused", "classical"):
+        if dem is not None and method in ("fused", "classical"):
             tables["dem"] = _detect_dem(dem, grid, config)
+        cnn = pending.result() if pending is not None else None
+    if cnn is not None:
+        tables = {"cnn": cnn, **tables}
     fused = fuse(tables, config.fusion)
     if len(fused) == 0:
         return _empty_output(with_lonlat)

@@ -24,7 +24,7 @@ import torch
 from catalog.atomic import atomic_path, write_text_atomic
 from catalog.detect.cnn import validate
 from catalog.detect.cnn.calibration import Calibration, fit_calibration
-from catalog.detect.cnn.detector import CnnDetector, InferenceConfig, bundle_config
+from catalog.detect.cnn.detector import CnnDetector, InferenceConfig, bundle_config, native_bfloat16
 from catalog.detect.cnn.loss import crater_loss
 from catalog.detect.cnn.model import CraterNet, ModelConfig
 from catalog.detect.cnn.nac import DEFAULT_NAC_DIR, VALIDATION_TILES, load_nac_sources, nac_tile_names
@@ -44,6 +44,9 @@ class TrainConfig:
     steps: optimiser steps in total (4000); finetune_fraction: final share of them on real tiles
         only (0.25). batch: patches per step (16). lr: peak AdamW learning rate of the one-cycle
         schedule (3e-3). weight_decay: AdamW decay (1e-4). seed: seeds torch and the sampler (0).
+    bfloat16: forward pass under bfloat16 autocast where the CPU computes it natively (AVX512-BF16 /
+        AMX), loss and weights in float32 (False; ~1.7x faster steps, but the committed weights
+        were trained in float32).
     """
 
     steps: int = 4000
@@ -52,6 +55,7 @@ class TrainConfig:
     lr: float = 3e-3
     weight_decay: float = 1e-4
     seed: int = 0
+    bfloat16: bool = False
 
 
 def train_network(sampler: PatchSampler, model_config: ModelConfig, config: TrainConfig,
@@ -62,11 +66,14 @@ def train_network(sampler: PatchSampler, model_config: ModelConfig, config: Trai
     opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=config.lr, total_steps=config.steps, pct_start=0.1)
     finetune_from = int(config.steps * (1.0 - config.finetune_fraction))
+    use_bf16 = config.bfloat16 and native_bfloat16()
     start, history, running = time.monotonic(), [], []
     net.train()
     for step in range(config.steps):
         batch = sampler.batch(config.batch, nac_fraction=1.0 if step >= finetune_from else None)
-        loss, parts = crater_loss(net(batch["image"]), batch)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=use_bf16):
+            output = net(batch["image"])
+        loss, parts = crater_loss(output.float(), batch)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -119,6 +126,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="synthetic training images, sim seeds 0..N-1 (64; 0 = real tiles only)")
     parser.add_argument("--seed", type=int, default=TrainConfig.seed)
     parser.add_argument("--steps", type=int, default=TrainConfig.steps)
+    parser.add_argument("--bfloat16", action="store_true",
+                        help="bfloat16 autocast forward pass where the CPU has it natively (faster; not how the "
+                             "committed weights were trained)")
     parser.add_argument("--quick", action="store_true", help="smoke run: 200 steps, 4 synthetic images")
     parser.add_argument("--minutes", type=float, default=None, help="wall-time cap (breaks reproducibility)")
     parser.add_argument("--threads", type=int, default=1,
@@ -142,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    config = TrainConfig(steps=200 if args.quick else args.steps, seed=args.seed)
+    config = TrainConfig(steps=200 if args.quick else args.steps, seed=args.seed, bfloat16=args.bfloat16)
     model_config, sampler_config, inference, synth = ModelConfig(), SamplerConfig(), InferenceConfig(), SynthConfig()
     sim_seeds = range(min(args.sim_images, 4) if args.quick else args.sim_images)
     sim_sources = load_synthetic(sim_seeds, args.cache, synth)

@@ -1,6 +1,7 @@
 """Multi-scale crater detection with the trained network: pyramid, tiled inference, NMS, calibration."""
 from __future__ import annotations
 
+import functools
 import json
 import logging
 from dataclasses import asdict, dataclass, fields
@@ -37,8 +38,10 @@ class InferenceConfig:
     nms_iou: circle-IoU above which the lower-confidence detection is suppressed (0.4).
     flip_tta: average the network output over the four horizontal/vertical flips of the input (True;
         +2-3 F1 points on the NAC validation tiles for 4x the network time).
-    tile_px, margin_px: tiled inference on each level: core tile side and context margin (>= the 139 px
-        receptive field / 2), level pixels (1024, 96).
+    bfloat16: run the convolutions in bfloat16 (autocast) when the CPU computes it natively
+        (AVX512-BF16 / AMX; float32 otherwise) (True; ~2x faster, scores change by < 0.01).
+    tile_px, margin_px: tiled inference on each level: core tile side and context margin (>= half
+        the 139 px receptive field), level pixels (1024, 96).
     """
 
     levels: int = 4
@@ -49,6 +52,7 @@ class InferenceConfig:
     min_confidence: float = 0.5
     nms_iou: float = 0.4
     flip_tta: bool = True
+    bfloat16: bool = True
     tile_px: int = 1024
     margin_px: int = 96
 
@@ -62,6 +66,15 @@ def _fuse_batchnorm(module: torch.nn.Module) -> None:
                     child[i] = fuse_conv_bn_eval(child[i], child[i + 1])
                     child[i + 1] = torch.nn.Identity()
         _fuse_batchnorm(child)
+
+
+@functools.cache
+def native_bfloat16() -> bool:
+    """True when this CPU runs bfloat16 convolutions natively (AVX512-BF16 or AMX), so autocast pays.
+
+    Uses torch's (private) CPU-feature probes; False when this torch build lacks them."""
+    probes = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+    return any(getattr(torch.cpu, name, lambda: False)() for name in probes)
 
 
 def _pad_to(image: np.ndarray, multiple: int) -> np.ndarray:
@@ -101,15 +114,20 @@ class CnnDetector:
         _fuse_batchnorm(net)
         self.net = net.to(self.device, memory_format=torch.channels_last)
 
+    def _run_net(self, batch: torch.Tensor) -> torch.Tensor:
+        """Network output (float32, on the CPU) for a (N, 1, H, W) batch, in bfloat16 when configured."""
+        use_bf16 = self.config.bfloat16 and self.device.type == "cpu" and native_bfloat16()
+        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=use_bf16):
+            return self.net(batch.to(self.device, memory_format=torch.channels_last)).float().cpu()
+
     @torch.inference_mode()
     def _forward(self, image: np.ndarray) -> torch.Tensor:
         """Network output (4, G, G) for one padded crop, flip-averaged when ``flip_tta``."""
         x = torch.from_numpy(_pad_to(image, _ALIGN))[None, None]
         if not self.config.flip_tta:
-            return self.net(x.to(self.device, memory_format=torch.channels_last))[0].float().cpu()
+            return self._run_net(x)[0]
         flips = [(), (-1,), (-2,), (-2, -1)]
-        batch = torch.cat([x.flip(f) if f else x for f in flips]).to(self.device, memory_format=torch.channels_last)
-        out = self.net(batch).float().cpu()
+        out = self._run_net(torch.cat([x.flip(f) if f else x for f in flips]))
         sign = torch.ones(len(flips), 4, 1, 1)
         for i, f in enumerate(flips):
             out[i] = out[i].flip(f) if f else out[i]

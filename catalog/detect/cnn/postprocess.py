@@ -1,11 +1,14 @@
 """From network output to circles: heatmap peaks, regression read-out, cross-level circle NMS."""
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
 from torch.nn import functional as F
 
+from catalog.detect.circles import circle_iou
 from catalog.detect.cnn.preprocess import level_to_input_px
 
 
@@ -26,36 +29,34 @@ def decode_peaks(output: torch.Tensor, stride: int, min_score: float) -> np.ndar
     return np.column_stack([col, row, np.exp(reg[0]), score])
 
 
-def circle_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Area IoU of circles ``a`` (3,) and each of ``b`` (k, 3) given as ``col, row, diameter``."""
-    r1, r2 = a[2] / 2.0, b[:, 2] / 2.0
-    d = np.hypot(b[:, 0] - a[0], b[:, 1] - a[1])
-    area1, area2 = np.pi * r1 ** 2, np.pi * r2 ** 2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        c1 = np.clip((d ** 2 + r1 ** 2 - r2 ** 2) / (2.0 * d * r1), -1.0, 1.0)
-        c2 = np.clip((d ** 2 + r2 ** 2 - r1 ** 2) / (2.0 * d * r2), -1.0, 1.0)
-        lens = (r1 ** 2 * np.arccos(c1) + r2 ** 2 * np.arccos(c2)
-                - 0.5 * np.sqrt(np.clip((-d + r1 + r2) * (d + r1 - r2) * (d - r1 + r2) * (d + r1 + r2), 0, None)))
-    inter = np.where(d >= r1 + r2, 0.0, np.where(d <= np.abs(r1 - r2), np.minimum(area1, area2), lens))
-    return inter / (area1 + area2 - inter)
-
-
 def circle_nms(circles: np.ndarray, iou_threshold: float) -> np.ndarray:
     """Indices of ``circles`` (k, 4: col, row, diameter, score) kept by greedy circle-IoU NMS,
-    highest score first (returned in that order)."""
-    if len(circles) == 0:
+    highest score first (returned in that order); a circle is dropped when its IoU with a kept,
+    higher-scoring one exceeds ``iou_threshold``.
+
+    Vectorised: all overlapping pairs come from one k-d tree query (circles overlap only when their
+    centres are closer than the larger diameter), their IoUs from one array call; the Python loop
+    visits only the circles that overlap a lower-scoring one.
+    """
+    n = len(circles)
+    if n == 0:
         return np.zeros(0, dtype=int)
     order = np.argsort(-circles[:, 3], kind="stable")
-    tree = cKDTree(circles[:, :2])
-    max_radius = circles[:, 2].max() / 2.0
-    suppressed = np.zeros(len(circles), dtype=bool)
-    keep = []
-    for i in order:
-        if suppressed[i]:
-            continue
-        keep.append(i)
-        near = np.asarray(tree.query_ball_point(circles[i, :2], circles[i, 2] / 2.0 + max_radius), dtype=int)
-        near = near[~suppressed[near] & (near != i)]
-        if near.size:
-            suppressed[near[circle_iou(circles[i, :3], circles[near, :3]) > iou_threshold]] = True
-    return np.asarray(keep, dtype=int)
+    rank = np.empty(n, dtype=int)
+    rank[order] = np.arange(n)
+    near = cKDTree(circles[:, :2]).query_ball_point(circles[:, :2], circles[:, 2], return_sorted=False)
+    i = np.repeat(np.arange(n), [len(x) for x in near])
+    j = np.fromiter(itertools.chain.from_iterable(near), dtype=int, count=len(i))
+    pair = (i != j) & (circles[i, 2] >= circles[j, 2])  # each pair from its larger circle (ties: twice)
+    i, j = i[pair], j[pair]
+    i, j = np.where(rank[i] < rank[j], i, j), np.where(rank[i] < rank[j], j, i)  # i outranks j
+    over = circle_iou(circles[i, :3], circles[j, :3]) > iou_threshold
+    i, j = i[over], j[over]
+    by_rank = np.argsort(rank[i], kind="stable")
+    i, j = i[by_rank], j[by_rank]
+    bounds = np.flatnonzero(np.diff(i)) + 1
+    suppressed = np.zeros(n, dtype=bool)
+    for lead, victims in zip(i[np.r_[0, bounds]] if i.size else [], np.split(j, bounds)):
+        if not suppressed[lead]:
+            suppressed[victims] = True
+    return order[~suppressed[order]]

@@ -11,9 +11,10 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -95,14 +96,19 @@ def evaluate(detector: CnnDetector, sources: list[Source], resolution_m: float =
     return Matched.pool([match_source(detector.detect(s.image, resolution_m), s) for s in sources])
 
 
-def measure_speed(detector: CnnDetector, image: np.ndarray, repeats: int = 3) -> float:
-    """Median throughput of ``detector.detect`` on ``image``, megapixels per second."""
-    times = []
+def measure_speed(detector: CnnDetector, image: np.ndarray, repeats: int = 3) -> dict:
+    """Median wall and CPU (all threads) time of ``detector.detect`` on ``image``: seconds and
+    megapixels per second (``mpx_per_s`` wall, ``mpx_per_cpu_s``)."""
+    detector.detect(image[:256, :256], 0.5)  # warm-up: first-call kernel selection
+    walls, cpus = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        wall, cpu = time.perf_counter(), time.process_time()
         detector.detect(image, 0.5)
-        times.append(time.perf_counter() - start)
-    return image.size / 1e6 / float(np.median(times))
+        walls.append(time.perf_counter() - wall)
+        cpus.append(time.process_time() - cpu)
+    wall_s, cpu_s = float(np.median(walls)), float(np.median(cpus))
+    return {"wall_s": wall_s, "cpu_s": cpu_s, "mpx_per_s": image.size / 1e6 / wall_s,
+            "mpx_per_cpu_s": image.size / 1e6 / cpu_s}
 
 
 def _table(title: str, result: dict) -> str:
@@ -141,11 +147,19 @@ def main(argv: list[str] | None = None) -> int:
     report = {"weights": str(args.weights), "min_confidence": detector.config.min_confidence,
               "nac_validation_tiles": list(VALIDATION_TILES), "sim_seeds": list(args.sim_seeds),
               "nac": scores(evaluate(detector, nac)), "sim": scores(evaluate(detector, sim))}
-    mosaic = np.tile(nac[0].image, (3, 3))[:2048, :2048]
-    report["speed_mpx_per_s"] = measure_speed(detector, mosaic)
+    mosaic = np.tile(nac[0].image, (3, 3))[:2000, :2000]
+    report["speed"] = {"image_px": list(mosaic.shape), "threads": args.threads,
+                       "load_average_1min": os.getloadavg()[0]}
+    for flips in (True, False):
+        detector.config = replace(detector.config, flip_tta=flips)
+        report["speed"]["flip_tta" if flips else "no_flip_tta"] = measure_speed(detector, mosaic)
     print(_table(f"NAC validation tiles ({', '.join(VALIDATION_TILES)})", report["nac"]))
     print(_table(f"Held-out synthetic images (sim seeds {args.sim_seeds[0]}-{args.sim_seeds[1] - 1})", report["sim"]))
-    print(f"speed: {report['speed_mpx_per_s']:.2f} Mpx/s on a 2048 x 2048 image, {args.threads} threads")
+    for key in ("flip_tta", "no_flip_tta"):
+        sp = report["speed"][key]
+        print(f"speed ({key}, 2000 x 2000 NAC mosaic, {args.threads} threads, load "
+              f"{report['speed']['load_average_1min']:.1f}): {sp['wall_s']:.2f} s wall ({sp['mpx_per_s']:.2f} Mpx/s), "
+              f"{sp['cpu_s']:.2f} s CPU ({sp['mpx_per_cpu_s']:.2f} Mpx per CPU-s)")
     write_text_atomic(args.out, json.dumps(report, indent=1))
     return 0
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from catalog.detect.cnn.loss import crater_loss
@@ -9,17 +10,27 @@ from catalog.detect.cnn.model import CraterNet, ModelConfig
 from catalog.detect.cnn.targets import render_targets
 
 
-def test_forward_shape_on_tiny_input() -> None:
+@pytest.mark.parametrize("stride", [2, 4])
+def test_forward_shape_on_tiny_input(stride: int) -> None:
     torch.manual_seed(0)
-    net = CraterNet().eval()
+    net = CraterNet(ModelConfig(stride=stride)).eval()
     with torch.inference_mode():
         out = net(torch.randn(2, 1, 32, 48))
-    assert out.shape == (2, 4, 16, 24)
+    assert out.shape == (2, 4, 32 // stride, 48 // stride)
     assert torch.isfinite(out).all()
 
 
+def test_stride_4_drops_the_stride_2_layers() -> None:
+    """The default output stride 4 has no full-resolution decoder: fewer layers than stride 2."""
+    fine, coarse = CraterNet(ModelConfig(stride=2)), CraterNet(ModelConfig(stride=4))
+    assert (len(fine.enc1), len(fine.lat), len(fine.smooth)) == (2, 4, 3)
+    assert (len(coarse.enc1), len(coarse.lat), len(coarse.smooth)) == (1, 3, 2)
+    with pytest.raises(ValueError, match="^stride"):
+        ModelConfig(stride=8)
+
+
 def test_config_round_trip() -> None:
-    config = ModelConfig(widths=(8, 8, 16, 16), decoder_width=8)
+    config = ModelConfig(widths=(8, 8, 16, 16), decoder_width=8, stride=2)
     assert ModelConfig.from_dict(config.to_dict()) == config
     assert CraterNet(config).eval()(torch.zeros(1, 1, 16, 16)).shape == (1, 4, 8, 8)
 

@@ -39,7 +39,8 @@ def test_crater_coordinates_follow_the_image() -> None:
 def test_batch_shapes_and_seed_determinism() -> None:
     make = lambda: PatchSampler([_dot_source()], ModelConfig(), SamplerConfig(patch_px=64), seed=7)  # noqa: E731
     a, b = make().batch(3), make().batch(3)
-    assert a["image"].shape == (3, 1, 64, 64) and a["regression"].shape == (3, 3, 32, 32)
-    assert all(a[k].shape[-2:] == (32, 32) for k in ("heat", "heat_weight", "regression_weight"))
+    grid = 64 // ModelConfig().stride
+    assert a["image"].shape == (3, 1, 64, 64) and a["regression"].shape == (3, 3, grid, grid)
+    assert all(a[k].shape[-2:] == (grid, grid) for k in ("heat", "heat_weight", "regression_weight"))
     for key in a:
         assert np.array_equal(a[key].numpy(), b[key].numpy())

@@ -98,7 +98,7 @@ def test_no_craters_gives_empty_valid_parquet(tmp_path, capsys):
 
 def test_cnn_method_without_weights_is_a_clear_error(scene, capsys, monkeypatch):
     from catalog.detect import pipeline
-    monkeypatch.setattr(pipeline, "load_cnn", lambda weights=None: (None, "w.pt: CNN weights not found"))
+    monkeypatch.setattr(pipeline, "load_cnn", lambda weights=None, threads=None: (None, "w.pt: CNN weights not found"))
     code, err = _run(capsys, "--image", scene / "nac.tif", "--method", "cnn", "--out", scene / "cnn.parquet")
     assert code == 2 and "method: 'cnn' is unavailable (w.pt: CNN weights not found)" in err
     assert not (scene / "cnn.parquet").exists()

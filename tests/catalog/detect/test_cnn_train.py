@@ -1,0 +1,32 @@
+"""Training loop smoke test: a few seeded steps on a tiny sampler, float32 and bfloat16 autocast."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from catalog.detect.cnn.detector import native_bfloat16
+from catalog.detect.cnn.model import ModelConfig
+from catalog.detect.cnn.sampler import PatchSampler, SamplerConfig
+from catalog.detect.cnn.sources import Source
+from catalog.detect.train import TrainConfig, train_network
+
+
+def _sampler(seed: int) -> PatchSampler:
+    rng = np.random.default_rng(seed)
+    image = rng.normal(0.5, 0.05, (200, 200)).astype(np.float32)
+    craters = np.column_stack([rng.uniform(20, 180, 12), rng.uniform(20, 180, 12), rng.uniform(8, 30, 12)])
+    return PatchSampler([Source(name="noise", image=image, craters=craters.astype(np.float32), kind="sim")],
+                        ModelConfig(), SamplerConfig(patch_px=64), seed=seed)
+
+
+@pytest.mark.parametrize("bfloat16", [False, pytest.param(True, marks=pytest.mark.skipif(
+    not native_bfloat16(), reason="CPU without native bfloat16"))])
+def test_a_few_steps_run_log_and_are_seeded(bfloat16: bool) -> None:
+    config = TrainConfig(steps=4, batch=2, seed=5, bfloat16=bfloat16)
+    torch.set_num_threads(1)
+    (net, log), (again, _) = (train_network(_sampler(5), ModelConfig(), config) for _ in range(2))
+    assert log["steps_run"] == 4 and len(log["history"]) == 1
+    assert np.isfinite(log["history"][0]["heat"]) and not net.training
+    for a, b in zip(net.state_dict().values(), again.state_dict().values()):
+        assert torch.equal(a, b)  # same seed, same thread count: bit-identical weights
