@@ -127,7 +127,7 @@ def build_stages(config: MapConfig, cluster: LazyCluster, detector: str | Callab
               params={"detect": asdict(config.ortho_detect), "detector": name, "coverage": COVERAGE_TIF},
               code=detect_code),
         Stage("merge", merge, deps=("orbital_detect", "ortho", "ortho_detect"), params={"merge": asdict(config.merge)},
-              code=("pipelines.stage_merge",)),
+              code=("pipelines.stage_merge", "catalog.db.position_sigma")),
         Stage("depth", depth, deps=("site", "ortho", "merge"), params={"depth": asdict(config.depth)},
               code=("pipelines.stage_depth",)),
         Stage("catalog", catalog, deps=("site", "depth"), params={"catalog": asdict(config.catalog)},

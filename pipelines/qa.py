@@ -3,8 +3,8 @@
 Writes ``build/NAME/qa/index.html`` and its PNGs (a resumable stage like the map's): crater overlays on
 the orbital map and the descent ortho, cumulative SFD and R-plot with a power-law fit next to real
 counts (``../shared/data/crater_counts/*.scc``), precision/recall/F1 by diameter and error histograms
-against the truth when the site has one, CNN-vs-classical agreement, ortho coverage, per-tile counts
-and a table of the numbers.
+against the truth when the site has one (and the centre errors against the catalogued ``sigma_xy_m``),
+CNN-vs-classical agreement, ortho coverage, per-tile counts and a table of the numbers.
 """
 from __future__ import annotations
 
@@ -33,6 +33,7 @@ from rasterio.windows import from_bounds
 from catalog.atomic import write_text_atomic
 from catalog.db import read_catalog
 from catalog.db.evaluate import compare_to_truth
+from catalog.db.position_sigma import calibration_by_source
 from catalog.db.exports import read_scc
 from catalog.db.sfd import cumulative_sfd, fit_power_law, r_plot, rollover_diameter, sqrt2_bins
 from catalog.detect.matching import MatchConfig, match_detections
@@ -174,6 +175,26 @@ def plot_truth(comparison, path_scores: Path, path_errors: Path, config: QAConfi
             ax.text(0.5, 0.5, "no data", ha="center", transform=ax.transAxes)
         ax.set(xlabel=label, ylabel="matches")
     _save(fig, path_errors, config.dpi)
+
+
+def plot_position_calibration(errors: pd.DataFrame, edges_m: np.ndarray, path: Path, config: QAConfig) -> None:
+    """Normalised centre error rms (per-axis error / sigma_xy_m; 1 = honest sigmas) by true diameter (m),
+    one line per catalogue ``source``; bins with fewer than 5 matches are left out."""
+    z2 = (errors.dx_m ** 2 + errors.dy_m ** 2) / (2.0 * errors.sigma_xy_m.astype(float) ** 2)
+    table = pd.DataFrame({"source": errors.source, "bin": pd.cut(errors.diameter_m, edges_m, labels=False),
+                          "z2": z2}).dropna()
+    centre = np.sqrt(edges_m[:-1] * edges_m[1:])
+    fig, ax = _figure(6.5, 4)
+    for source, group in table.groupby("source"):
+        stats = group.groupby("bin").z2.agg(["size", "mean"])
+        stats = stats[stats["size"] >= 5]
+        ax.plot(centre[stats.index.astype(int)], np.sqrt(stats["mean"]), "o-", label=f"{source} ({len(group)} matches)")
+    ax.axhline(1.0, color="k", lw=0.8, ls="--")
+    ax.set(xscale="log", ylim=(0, None), xlabel="true diameter (m)", ylabel="rms of centre error / sigma_xy_m",
+           title="centre errors against the catalogued sigma")
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.legend()
+    _save(fig, path, config.dpi)
 
 
 def detector_agreement(inputs: SiteInputs, detector: Callable, config: QAConfig) -> pd.DataFrame:
@@ -324,6 +345,12 @@ def write_report(build_dir: Path, out_dir: Path, detector: Callable, config: QAC
         numbers["median |diameter error| rel"] = float(comparison.errors.diameter_error_rel.abs().median())
         numbers["median |depth error| m"] = float(comparison.errors.depth_error_m.abs().median())
         tables.append(("scores by diameter (against truth)", comparison.by_diameter))
+        calibration = calibration_by_source(comparison.errors)
+        plot_position_calibration(comparison.errors, edges, out_dir / "sigma_calibration.png", config)
+        figures.append(("centre error / sigma_xy_m by diameter and source", "sigma_calibration.png"))
+        numbers.update({f"position error / sigma_xy rms ({r.source})": r["normalised rms"]
+                        for _, r in calibration.iterrows()})
+        tables.append(("centre errors against sigma_xy_m by source (normalised rms 1 = honest sigmas)", calibration))
     try:
         agreement = detector_agreement(inputs, detector, config)
     except ValueError as exc:  # e.g. no CNN weights yet: report it instead of failing the whole QA

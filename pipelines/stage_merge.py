@@ -5,6 +5,8 @@
    ``highres_max_diameter_m`` lying wholly in the coverage are dropped, and larger ones are dropped
    when a high-resolution detection of the same crater exists.
 3. What remains is concatenated (high-res first), and fused once more across sources.
+Before fusing, each source's ``sigma_xy_m`` is calibrated (``catalog.db.position_sigma``: the detector
+sigma plus the source role's model error, in quadrature), so the catalogue's centre sigmas are honest.
 Fusing keeps, of each group of duplicates, the detection of the preferred source, then the highest
 confidence (ties: the smallest position); no value is averaged, so each row stays one measurement.
 """
@@ -18,6 +20,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from catalog.db.position_sigma import PositionSigmaModel
 from pipelines.stage_config import MergeConfig
 from pipelines.stage_ortho import fully_covered
 
@@ -62,12 +65,15 @@ def fuse_duplicates(craters: pd.DataFrame, config: MergeConfig, rank: np.ndarray
 
 
 def merge_sources(orbital: pd.DataFrame, highres: pd.DataFrame,
-                  is_covered: Callable[[np.ndarray, np.ndarray], np.ndarray], config: MergeConfig) -> pd.DataFrame:
+                  is_covered: Callable[[np.ndarray, np.ndarray], np.ndarray], config: MergeConfig,
+                  sigma_model: PositionSigmaModel | None = None) -> pd.DataFrame:
     """Merge per the module rules. ``is_covered(x_m, y_m)`` -> bool array, True where a point lies in
     the high-resolution coverage; an orbital crater counts as covered when its whole outline is (the
-    rule the ortho detections pass too). Returns the merged craters with ``n_fused``."""
-    orbital = fuse_duplicates(orbital, config)
-    highres = fuse_duplicates(highres, config)
+    rule the ortho detections pass too). ``sigma_model`` calibrates each source's ``sigma_xy_m`` (metres;
+    None = its fitted defaults). Returns the merged craters with ``n_fused``."""
+    sigma_model = sigma_model or PositionSigmaModel()
+    orbital = fuse_duplicates(sigma_model.apply(orbital, "orbital"), config)
+    highres = fuse_duplicates(sigma_model.apply(highres, "highres"), config)
     covered = fully_covered(is_covered, orbital.x_m, orbital.y_m, orbital.diameter_m)
     keep = ~(covered & (orbital.diameter_m.to_numpy() <= config.highres_max_diameter_m))
     combined = pd.concat([highres, orbital[keep]], ignore_index=True)

@@ -13,7 +13,9 @@ from catalog.detect.matching import MatchConfig, match_detections, scores_by_dia
 @dataclass(frozen=True)
 class TruthComparison:
     """``scores``: precision/recall/f1 and counts for craters >= min_diameter_m; ``by_diameter``: the same
-    per bin; ``errors``: one row per match (position_error_m, diameter_error_rel, depth_error_m)."""
+    per bin; ``errors``: one row per match (position_error_m, its signed components dx_m / dy_m = catalogue
+    minus truth, diameter_error_rel, depth_error_m, the true diameter_m, and the catalogue's sigma_xy_m and
+    source where it has them)."""
 
     scores: dict[str, float]
     by_diameter: pd.DataFrame
@@ -44,11 +46,15 @@ def compare_to_truth(catalog: pd.DataFrame, truth: pd.DataFrame, min_diameter_m:
     i = np.flatnonzero(result.det_tp)
     j = result.det_truth_index[i]
     t = truth.iloc[j]
+    dx, dy = det[i, 0] - t.x_m.to_numpy(), det[i, 1] - t.y_m.to_numpy()
     errors = pd.DataFrame({
-        "position_error_m": np.hypot(det[i, 0] - t.x_m.to_numpy(), det[i, 1] - t.y_m.to_numpy()),
+        "position_error_m": np.hypot(dx, dy), "dx_m": dx, "dy_m": dy,
         "diameter_error_rel": (det[i, 2] - t.diameter_m.to_numpy()) / t.diameter_m.to_numpy(),
         "depth_error_m": (catalog["depth_m"].to_numpy(float)[i] - t.depth_m.to_numpy(float))
         if "depth_m" in catalog and "depth_m" in truth else np.full(len(i), np.nan),
         "diameter_m": t.diameter_m.to_numpy(),
     })
+    for column in ("sigma_xy_m", "source"):
+        if column in catalog:
+            errors[column] = catalog[column].to_numpy()[i]
     return TruthComparison(scores, by_diameter, errors)

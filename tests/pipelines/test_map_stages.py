@@ -134,3 +134,15 @@ def test_code_change_reruns(tmp_path, monkeypatch):
     assert run_stages(stages, tmp_path / "b")[0].status == "ran"
     with pytest.raises(StageError, match="no_such_module"):
         run_stages([Stage("a", _writer("x", []), code=("no_such_module",))], tmp_path / "b")
+
+
+def test_merge_calibrates_sigma_xy_per_source_role():
+    from catalog.db.position_sigma import ModelError, PositionSigmaModel
+
+    orbital = pd.DataFrame({"x_m": [100.0], "y_m": [0.0], "diameter_m": [10.0], "sigma_xy_m": [0.3],
+                            "confidence": 0.9, "source": "nac"})
+    highres = pd.DataFrame({"x_m": [0.0], "y_m": [0.0], "diameter_m": [10.0], "sigma_xy_m": [0.0],
+                            "confidence": 0.9, "source": "ortho"})
+    model = PositionSigmaModel(orbital=ModelError(0.4, 0.0), highres=ModelError(0.0, 0.05))
+    merged = merge_sources(orbital, highres, lambda x, y: np.abs(x) < 30, MergeConfig(), sigma_model=model)
+    assert dict(zip(merged.source, merged.sigma_xy_m)) == pytest.approx({"nac": 0.5, "ortho": 0.5})

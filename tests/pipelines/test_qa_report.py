@@ -32,10 +32,13 @@ def test_report_numbers_and_images(report):
     numbers = json.loads((index.parent / "numbers.json").read_text())
     assert numbers["craters"] == 40 and numbers["truth f1"] > 0.95
     assert numbers["median position error m"] < 0.3
+    # the calibrated sigma_xy_m of every source is reported against its centre errors
+    calibration = [v for k, v in numbers.items() if k.startswith("position error / sigma_xy rms")]
+    assert calibration and all(0.0 < v < 5.0 for v in calibration)
     assert 0.1 < numbers["ortho coverage fraction"] < 0.25  # an 80 m square of a 200 m site
     images = re.findall(r'<img src="([^"]+)"', index.read_text())
     assert {"overlay_orbital.png", "overlay_ortho_crop.png", "sfd.png", "rplot.png", "scores.png", "errors.png",
-            "agreement.png", "coverage.png", "tiles.png"} <= set(images)
+            "agreement.png", "coverage.png", "tiles.png", "sigma_calibration.png"} <= set(images)
     for name in images:
         assert (index.parent / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
