@@ -35,6 +35,10 @@ class ParametricConfig:
     max_local_sigma_m, max_local_sigma_deg: priors wider than this (1-sigma) use the global search.
     lost_std_m: the status is "lost" while the position standard deviation exceeds this (m).
     max_iter: optimiser iteration limit per update.
+    coarse_to_fine: when the prior's spread of the predicted detection positions exceeds ``coarse_min_ratio``
+        times the median mixture variance, first fit with every Gaussian widened by that spread (the detections'
+        marginal over the prior pose), then refine with the true widths from there. This widens the capture range
+        of narrow craters to the prior's uncertainty.
     """
 
     shape_scale: float = 0.5
@@ -44,6 +48,8 @@ class ParametricConfig:
     max_local_sigma_deg: float = 10.0
     lost_std_m: float = 5.0
     max_iter: int = 30
+    coarse_to_fine: bool = True
+    coarse_min_ratio: float = 0.5
     measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
     global_search: GlobalConfig = field(default_factory=GlobalConfig)
 
@@ -147,17 +153,32 @@ class ParametricLocalizer(GlobalSearchHandoff):
         cost = self._cost(det)
         if cost is None:
             return
-        res = minimize(cost.fun, self.mean.copy(), jac=True, hess=cost.hessian, method="trust-exact",
-                       options={"maxiter": self.config.max_iter})
-        hess = cost.hessian(res.x)
+        start = self.mean.copy()
+        spread = self._prior_spread_m2(det)
+        if self.config.coarse_to_fine and spread > self.config.coarse_min_ratio * float(np.median(cost.s2)):
+            start = self._solve(self._cost(det, spread), start)
+        res_x = self._solve(cost, start)
+        hess = cost.hessian(res_x)
         evals, evecs = np.linalg.eigh(0.5 * (hess + hess.T))
         evals = np.maximum(evals, np.linalg.eigvalsh(cost.info)[0])  # never less informed than the prior
-        self.mean = np.array([res.x[0], res.x[1], wrap_angle(res.x[2])])
+        self.mean = np.array([res_x[0], res_x[1], wrap_angle(res_x[2])])
         self.cov = (evecs / evals) @ evecs.T
         self._n_matched = int(np.count_nonzero(cost.p_clutter < 0.5))
 
-    def _cost(self, det: np.ndarray) -> _MixtureCost | None:
-        """The mixture cost for ``det`` against the catalog craters within reach of the prior."""
+    def _solve(self, cost: _MixtureCost, start: np.ndarray) -> np.ndarray:
+        """MAP pose of ``cost`` by trust-region Newton from ``start``."""
+        return minimize(cost.fun, start, jac=True, hess=cost.hessian, method="trust-exact",
+                        options={"maxiter": self.config.max_iter}).x
+
+    def _prior_spread_m2(self, det: np.ndarray) -> float:
+        """Variance (m^2) of a detection's predicted map position under the prior: position plus the lever arm
+        of the heading uncertainty at the detections' median range."""
+        rng = float(np.median(np.hypot(det[:, 0], det[:, 1])))
+        return float(np.linalg.eigvalsh(self.cov[:2, :2])[-1] + rng**2 * self.cov[2, 2])
+
+    def _cost(self, det: np.ndarray, widen_m2: float = 0.0) -> _MixtureCost | None:
+        """The mixture cost for ``det`` against the catalog craters within reach of the prior, every Gaussian
+        widened by ``widen_m2`` (m^2)."""
         cfg, meas = self.config, self.config.measurement
         sig_pos = float(np.sqrt(np.linalg.eigvalsh(self.cov[:2, :2])[-1]))
         reach = float(np.hypot(det[:, 0], det[:, 1]).max())
@@ -169,7 +190,7 @@ class ParametricLocalizer(GlobalSearchHandoff):
         sig_det = np.where(np.isfinite(det[:, 3]), det[:, 3], meas.position_sigma_m)
         shape = (cfg.shape_scale * 0.5) ** 2
         s2 = (shape * (det[:, 2, None] ** 2 + d_cat[None, :] ** 2) + sig_det[:, None] ** 2
-              + self.cmap.sigma[idx][None, :] ** 2)
+              + self.cmap.sigma[idx][None, :] ** 2 + widen_m2)
         sd = meas.diameter_sigma(d_cat)[None, :]
         log_w = -0.5 * ((det[:, 2, None] - d_cat[None, :]) / sd) ** 2 - np.log(np.sqrt(2.0 * np.pi) * sd)
         alpha = meas.tempering(float(np.median(sig_det)) ** 2, float(np.median(self.cmap.sigma[idx])) ** 2)

@@ -38,3 +38,20 @@ def test_wide_prior_uses_the_global_search():
     assert not ParametricLocalizer(cmap, Pose(0, 0, 0), (5.0, 5.0, 0.1)).searching
     with pytest.raises(ValueError, match="odometry_noise"):
         ParametricLocalizer(cmap, Pose(0, 0, 0), (5.0, 5.0, 0.1), odometry_noise=np.nan)
+
+
+@pytest.mark.parametrize("coarse_to_fine", [True, False])
+def test_coarse_to_fine_captures_narrow_craters_from_a_distant_prior(coarse_to_fine):
+    """Narrow crater Gaussians (0.15 R, exact detections) and a prior 4 m off: only the widened first fit
+    reaches the right basin."""
+    from onboard.parametric import ParametricConfig
+    rng = np.random.default_rng(4)
+    cmap = CraterMap(rng.uniform(-40, 40, 40), rng.uniform(-40, 40, 40), rng.uniform(3, 8, 40),
+                     sigma=np.full(40, 0.05))
+    near = np.hypot(cmap.x, cmap.y) < 25
+    det = np.column_stack([cmap.x[near], cmap.y[near], cmap.diameter[near], np.full(near.sum(), 0.1)])
+    cfg = ParametricConfig(shape_scale=0.15, coarse_to_fine=coarse_to_fine)
+    gm = ParametricLocalizer(cmap, Pose(3.0, -2.5, 0.0), (4.0, 4.0, 0.02), config=cfg)
+    gm.update(det)
+    err = float(np.hypot(gm.estimate().pose.x, gm.estimate().pose.y))
+    assert (err < 0.2) == coarse_to_fine
