@@ -35,10 +35,14 @@ class ParametricConfig:
     max_local_sigma_m, max_local_sigma_deg: priors wider than this (1-sigma) use the global search.
     lost_std_m: the status is "lost" while the position standard deviation exceeds this (m).
     max_iter: optimiser iteration limit per update.
+    mode_merge_m, mode_merge_deg: two local optima closer than this are one mode.
     coarse_to_fine: when the prior's spread of the predicted detection positions exceeds ``coarse_min_ratio``
         times the median mixture variance, first fit with every Gaussian widened by that spread (the detections'
         marginal over the prior pose), then refine with the true widths from there. This widens the capture range
-        of narrow craters to the prior's uncertainty.
+        of narrow craters to the prior's uncertainty. In that case the fit also starts from the prior mean and one
+        sigma around it; distinct optima of similar cost (a multi-modal posterior, e.g. two detections that fit
+        two crater pairs) are collapsed into one moment-matched Gaussian instead of the nearest optimum with its
+        too-tight Laplace covariance.
     """
 
     shape_scale: float = 0.5
@@ -50,6 +54,8 @@ class ParametricConfig:
     max_iter: int = 30
     coarse_to_fine: bool = True
     coarse_min_ratio: float = 0.5
+    mode_merge_m: float = 0.25
+    mode_merge_deg: float = 0.5
     measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
     global_search: GlobalConfig = field(default_factory=GlobalConfig)
 
@@ -107,6 +113,26 @@ class _MixtureCost:
         return self.hess
 
 
+def _collapse(modes: list[tuple[np.ndarray, np.ndarray, float]]) -> tuple[np.ndarray, np.ndarray]:
+    """Moment-matched Gaussian (mean [m, m, rad], 3x3 cov) of the posterior approximated by one Laplace Gaussian
+    per mode (mode, covariance, negative log posterior at the mode), each weighted by its probability mass
+    exp(-f) sqrt(det cov). One mode: that mode and its covariance."""
+    if len(modes) == 1:
+        return modes[0][0], modes[0][1]
+    f = np.array([m[2] for m in modes])
+    logw = -f + 0.5 * np.array([np.linalg.slogdet(m[1])[1] for m in modes])
+    w = np.exp(logw - logw.max())
+    w /= w.sum()
+    ref = modes[int(np.argmax(w))][0]
+    d = np.array([m[0] - ref for m in modes])
+    d[:, 2] = wrap_angle(d[:, 2])
+    mean_d = w @ d
+    cov = sum(wi * (m[1] + np.outer(di - mean_d, di - mean_d)) for wi, m, di in zip(w, modes, d))
+    mean = ref + mean_d
+    mean[2] = wrap_angle(mean[2])
+    return mean, cov
+
+
 class ParametricLocalizer(GlobalSearchHandoff):
     """Gaussian-mixture matcher over (x_m, y_m, heading_rad); same interface as ``ParticleFilter``.
 
@@ -153,17 +179,43 @@ class ParametricLocalizer(GlobalSearchHandoff):
         cost = self._cost(det)
         if cost is None:
             return
-        start = self.mean.copy()
         spread = self._prior_spread_m2(det)
         if self.config.coarse_to_fine and spread > self.config.coarse_min_ratio * float(np.median(cost.s2)):
-            start = self._solve(self._cost(det, spread), start)
-        res_x = self._solve(cost, start)
-        hess = cost.hessian(res_x)
+            starts = [self._solve(self._cost(det, spread), self.mean.copy()), *self._prior_starts()]
+        else:
+            starts = [self.mean.copy()]
+        modes = self._distinct([self._laplace(cost, self._solve(cost, x)) for x in starts])
+        self.mean, self.cov = _collapse(modes)
+        self._n_matched = int(np.count_nonzero(cost.p_clutter < 0.5))
+
+    def _prior_starts(self) -> list[np.ndarray]:
+        """The prior mean and the points one sigma from it along the principal axes of its position covariance."""
+        evals, evecs = np.linalg.eigh(self.cov[:2, :2])
+        out = [self.mean.copy()]
+        for k in range(2):
+            for sign in (-1.0, 1.0):
+                x = self.mean.copy()
+                x[:2] += sign * np.sqrt(evals[k]) * evecs[:, k]
+                out.append(x)
+        return out
+
+    def _laplace(self, cost: _MixtureCost, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """(mode, Laplace covariance, cost at the mode) for a minimum ``x`` of ``cost``."""
+        f, _ = cost.fun(x)
+        hess = cost.hessian(x)
         evals, evecs = np.linalg.eigh(0.5 * (hess + hess.T))
         evals = np.maximum(evals, np.linalg.eigvalsh(cost.info)[0])  # never less informed than the prior
-        self.mean = np.array([res_x[0], res_x[1], wrap_angle(res_x[2])])
-        self.cov = (evecs / evals) @ evecs.T
-        self._n_matched = int(np.count_nonzero(cost.p_clutter < 0.5))
+        return np.array([x[0], x[1], wrap_angle(x[2])]), (evecs / evals) @ evecs.T, float(f)
+
+    def _distinct(self, modes: list[tuple[np.ndarray, np.ndarray, float]]) -> list[tuple[np.ndarray, np.ndarray, float]]:
+        """The modes, dropping any within ``mode_merge_m`` / ``mode_merge_deg`` of a lower-cost one."""
+        cfg = self.config
+        kept: list[tuple[np.ndarray, np.ndarray, float]] = []
+        for m in sorted(modes, key=lambda m: m[2]):
+            if all(np.hypot(*(m[0][:2] - k[0][:2])) > cfg.mode_merge_m
+                   or abs(wrap_angle(m[0][2] - k[0][2])) > np.deg2rad(cfg.mode_merge_deg) for k in kept):
+                kept.append(m)
+        return kept
 
     def _solve(self, cost: _MixtureCost, start: np.ndarray) -> np.ndarray:
         """MAP pose of ``cost`` by trust-region Newton from ``start``."""

@@ -55,3 +55,15 @@ def test_coarse_to_fine_captures_narrow_craters_from_a_distant_prior(coarse_to_f
     gm.update(det)
     err = float(np.hypot(gm.estimate().pose.x, gm.estimate().pose.y))
     assert (err < 0.2) == coarse_to_fine
+
+
+def test_competing_optima_collapse_to_one_gaussian_covering_both():
+    from onboard.parametric import _collapse
+    c = np.diag([0.1, 0.1, 1e-4])
+    a, b = np.array([0.0, 0.0, 0.0]), np.array([2.0, 0.0, 0.0])
+    mean, cov = _collapse([(a, c, 5.0), (b, c, 5.0)])           # equal mass: midway, spread added
+    assert np.allclose(mean, [1.0, 0.0, 0.0]) and cov[0, 0] == pytest.approx(0.1 + 1.0)
+    mean, cov = _collapse([(a, c, 5.0), (b, c, 25.0)])          # e^-20 less mass: the first mode alone
+    assert np.allclose(mean, a, atol=1e-6) and np.allclose(cov, c, atol=1e-6)
+    mean, cov = _collapse([(np.array([0.0, 0.0, np.pi - 0.01]), c, 1.0), (np.array([0.0, 0.0, -np.pi + 0.01]), c, 1.0)])
+    assert abs(abs(mean[2]) - np.pi) < 1e-6                      # headings averaged across the wrap
