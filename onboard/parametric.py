@@ -39,8 +39,9 @@ class ParametricConfig:
     coarse_to_fine: when the prior's spread of the predicted detection positions exceeds ``coarse_min_ratio``
         times the median mixture variance, first fit with every Gaussian widened by that spread (the detections'
         marginal over the prior pose), then refine with the true widths from there. This widens the capture range
-        of narrow craters to the prior's uncertainty. In that case the fit also starts from the prior mean and one
-        sigma around it; distinct optima of similar cost (a multi-modal posterior, e.g. two detections that fit
+        of narrow craters to the prior's uncertainty (start-up, recovery; 2: at 0.5 it also fired while tracking
+        with 10 m odometry steps and made the 2 km loop diverge). The fit then also starts from the prior mean and
+        one sigma around it; distinct optima of similar cost (a multi-modal posterior, e.g. two detections that fit
         two crater pairs) are collapsed into one moment-matched Gaussian instead of the nearest optimum with its
         too-tight Laplace covariance.
     """
@@ -53,7 +54,7 @@ class ParametricConfig:
     lost_std_m: float = 5.0
     max_iter: int = 30
     coarse_to_fine: bool = True
-    coarse_min_ratio: float = 0.5
+    coarse_min_ratio: float = 2.0
     mode_merge_m: float = 0.25
     mode_merge_deg: float = 0.5
     measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
@@ -180,10 +181,9 @@ class ParametricLocalizer(GlobalSearchHandoff):
         if cost is None:
             return
         spread = self._prior_spread_m2(det)
+        starts = [self.mean.copy()]
         if self.config.coarse_to_fine and spread > self.config.coarse_min_ratio * float(np.median(cost.s2)):
             starts = [self._solve(self._cost(det, spread), self.mean.copy()), *self._prior_starts()]
-        else:
-            starts = [self.mean.copy()]
         modes = self._distinct([self._laplace(cost, self._solve(cost, x)) for x in starts])
         self.mean, self.cov = _collapse(modes)
         self._n_matched = int(np.count_nonzero(cost.p_clutter < 0.5))
