@@ -41,21 +41,22 @@ WEIGHTS_NAME = "crater_cnn.pt"
 class TrainConfig:
     """Optimisation schedule.
 
-    steps: optimiser steps in total (4000); finetune_fraction: final share of them on real tiles
-        only (0.25). batch: patches per step (16). lr: peak AdamW learning rate of the one-cycle
-        schedule (3e-3). weight_decay: AdamW decay (1e-4). seed: seeds torch and the sampler (0).
+    steps: optimiser steps in total (6000; 4000 gave NAC validation F1 0.787, 6000 0.796);
+        finetune_fraction: final share of them on real tiles only (0.25). batch: patches per step (16).
+        lr: peak AdamW learning rate of the one-cycle schedule (3e-3). weight_decay: AdamW decay (1e-4).
+        seed: seeds torch and the sampler (0).
     bfloat16: forward pass under bfloat16 autocast where the CPU computes it natively (AVX512-BF16 /
-        AMX), loss and weights in float32 (False; ~1.7x faster steps, but the committed weights
-        were trained in float32).
+        AMX), loss and weights in float32 (True: ~1.7x faster steps; float32 where the CPU lacks it, which
+        changes the weights slightly).
     """
 
-    steps: int = 4000
+    steps: int = 6000
     finetune_fraction: float = 0.25
     batch: int = 16
     lr: float = 3e-3
     weight_decay: float = 1e-4
     seed: int = 0
-    bfloat16: bool = False
+    bfloat16: bool = True
 
 
 def train_network(sampler: PatchSampler, model_config: ModelConfig, config: TrainConfig,
@@ -126,9 +127,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="synthetic training images, sim seeds 0..N-1 (64; 0 = real tiles only)")
     parser.add_argument("--seed", type=int, default=TrainConfig.seed)
     parser.add_argument("--steps", type=int, default=TrainConfig.steps)
-    parser.add_argument("--bfloat16", action="store_true",
-                        help="bfloat16 autocast forward pass where the CPU has it natively (faster; not how the "
-                             "committed weights were trained)")
+    parser.add_argument("--bfloat16", action=argparse.BooleanOptionalAction, default=TrainConfig.bfloat16,
+                        help="bfloat16 autocast forward pass where the CPU has it natively (default: on, how the "
+                             "committed weights were trained; --no-bfloat16 for float32)")
     parser.add_argument("--quick", action="store_true", help="smoke run: 200 steps, 4 synthetic images")
     parser.add_argument("--minutes", type=float, default=None, help="wall-time cap (breaks reproducibility)")
     parser.add_argument("--threads", type=int, default=1,
