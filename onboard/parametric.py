@@ -186,6 +186,7 @@ class ParametricLocalizer(GlobalSearchHandoff):
             starts = [self._solve(self._cost(det, spread), self.mean.copy()), *self._prior_starts()]
         modes = self._distinct([self._laplace(cost, self._solve(cost, x)) for x in starts])
         self.mean, self.cov = _collapse(modes)
+        cost.fun(self.mean)  # responsibilities at the reported pose, not at the last optimum tried
         self._n_matched = int(np.count_nonzero(cost.p_clutter < 0.5))
 
     def _prior_starts(self) -> list[np.ndarray]:

@@ -236,16 +236,15 @@ def detect_craters(image: np.ndarray | None = None, dem: np.ndarray | None = Non
     azimuth, incidence = sun_azimuth_deg, sun_incidence_deg
     if dem is not None and not np.isfinite(dem).any():
         raise ValueError("dem: no valid (finite) heights")
-    use_cnn = image is not None and method in ("fused", "cnn")
+    image = None if image is None else np.asarray(image)
     with ThreadPoolExecutor(max_workers=1) as pool:
         pending = None
-        if use_cnn:
-            image = np.asarray(image)
+        if image is not None and method in ("fused", "cnn"):
             pending = pool.submit(_run_cnn, image, grid.resolution_m, config, method == "cnn")
             if not config.cnn_beside_classical:
                 pending.result()
         if image is not None and method in ("fused", "classical"):
-            found = detect_image_craters(np.asarray(image), sun_azimuth_deg, sun_incidence_deg, config.image)
+            found = detect_image_craters(image, sun_azimuth_deg, sun_incidence_deg, config.image)
             tables["shadow"] = found.craters
             azimuth, incidence = found.sun_azimuth_deg, found.sun_incidence_deg
         if dem is not None and method in ("fused", "classical"):
