@@ -49,7 +49,7 @@ datasets: $(STAMP)      ## the seed paper's datasets (stereo craters, RSIM-like,
 
 ## Benchmarks: print a table, write JSON under build/bench/.
 bench-loc: $(STAMP)
-	$(PY) -m pipelines.bench.loc
+	$(PY) -m pipelines.bench.loc --jobs 2
 bench-sim: $(STAMP)
 	$(PY) -m pipelines.bench.sim
 bench-ortho: $(STAMP)

@@ -91,8 +91,6 @@ class LocalizerConfig:
     odometry_noise: 1-sigma odometry translation error as a fraction of the distance driven.
     heading_noise_deg_per_m: 1-sigma odometry heading error per metre driven (deg/m); the rover's odometry spec,
         0.2 deg/m as the simulator's wheel odometry (``sim.traverse.TraverseConfig``).
-    sigma_group_ratio: the particle filter gets the detections in groups whose position sigmas lie within this
-        factor of each other (one update per group).
     n_particles, seed: particle filter settings (see ``onboard.ParticleFilter``).
     pf, parametric: the estimators' own settings; their ``heading_noise_per_m`` is replaced by
         ``heading_noise_deg_per_m`` so that both use the one odometry model above. The parametric crater
@@ -111,7 +109,6 @@ class LocalizerConfig:
     min_confidence: float = 0.0
     odometry_noise: float = 0.02
     heading_noise_deg_per_m: float = 0.2
-    sigma_group_ratio: float = 2.0
     n_particles: int = 3000
     seed: int = 0
     pf: PFConfig = field(default_factory=PFConfig)
@@ -128,8 +125,6 @@ class LocalizerConfig:
             raise ValueError("reload_margin_m: must be in (0, window_half_m)")
         if not (self.odometry_noise >= 0 and self.heading_noise_deg_per_m >= 0):
             raise ValueError("odometry_noise, heading_noise_deg_per_m: must be >= 0")
-        if not self.sigma_group_ratio > 1:
-            raise ValueError(f"sigma_group_ratio: must be > 1, got {self.sigma_group_ratio}")
 
 
 @dataclass(frozen=True)
@@ -168,22 +163,6 @@ def gate_detections(dets: CraterDetections, predicted: Estimate, cmap: CraterMap
         ratio = np.maximum(cmap.diameter[idx] / d, d / cmap.diameter[idx])
         keep[i] = bool(np.any(close & (ratio < gate.diameter_ratio)))
     return keep
-
-
-def sigma_groups(sigma: np.ndarray, ratio: float) -> list[np.ndarray]:
-    """Index groups of ``sigma`` (m; NaN = unknown, its own group) whose values lie within the factor ``ratio``
-    of the group's smallest, smallest sigmas first."""
-    order = np.argsort(sigma)               # NaN last
-    groups: list[list[int]] = []
-    start = np.nan
-    for i in order:
-        s = sigma[i]
-        if groups and ((np.isnan(s) and np.isnan(start)) or s < start * ratio):
-            groups[-1].append(int(i))
-        else:
-            groups.append([int(i)])
-            start = s
-    return [np.array(g) for g in groups]
 
 
 class Localizer:
@@ -276,12 +255,7 @@ class Localizer:
                 self._restart_wide(predicted)
                 self.estimator.update(dets.as_array())
                 return np.ones(len(dets), dtype=bool), True
-        det = dets.select(used).as_array()
-        if cfg.estimator == "pf" and len(det):
-            for group in sigma_groups(det[:, 3], cfg.sigma_group_ratio):
-                self.estimator.update(det[group])
-        else:
-            self.estimator.update(det)
+        self.estimator.update(dets.select(used).as_array())
         return used, False
 
     def step(self, odometry: tuple[float, float, float], scan: np.ndarray | None = None,

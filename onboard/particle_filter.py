@@ -36,6 +36,10 @@ class PFConfig:
     capture_m, capture_deg: a particle this close to the truth (m, deg) scores like the truth.
     min_capture_particles: expected particles inside the capture volume below which the filter searches globally.
     lost_std_m: the status is "lost" while the position standard deviation exceeds this (m).
+    sigma_group_ratio: detections are scored in groups whose position sigmas (4th column) lie within this factor
+        of each other, each group with its own likelihood table built for its median sigma, so near and far
+        (stereo) detections each count with their own accuracy.
+    max_fields: likelihood tables kept for reuse (one per sigma group in use).
     measurement, global_search: the detection model and the global-localization settings.
     """
 
@@ -46,8 +50,26 @@ class PFConfig:
     capture_deg: float = 2.0
     min_capture_particles: float = 20.0
     lost_std_m: float = 5.0
+    sigma_group_ratio: float = 2.0
+    max_fields: int = 4
     measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
     global_search: GlobalConfig = field(default_factory=GlobalConfig)
+
+
+def sigma_groups(sigma: np.ndarray, ratio: float) -> list[np.ndarray]:
+    """Index groups of ``sigma`` (m; NaN = unknown, its own group) whose values lie within the factor ``ratio``
+    of the group's smallest, smallest sigmas first."""
+    order = np.argsort(sigma)               # NaN last
+    groups: list[list[int]] = []
+    start = np.nan
+    for i in order:
+        s = sigma[i]
+        if groups and ((np.isnan(s) and np.isnan(start)) or s < start * ratio):
+            groups[-1].append(int(i))
+        else:
+            groups.append([int(i)])
+            start = s
+    return [np.array(g) for g in groups]
 
 
 class ParticleFilter(GlobalSearchHandoff):
@@ -64,18 +86,19 @@ class ParticleFilter(GlobalSearchHandoff):
             raise ValueError(f"n_particles: need at least 10, got {n_particles}")
         check_finite("odometry_noise", odometry_noise)
         self.config = config or PFConfig()
+        if not self.config.sigma_group_ratio > 1 or self.config.max_fields < 1:
+            raise ValueError("PFConfig: sigma_group_ratio must be > 1 and max_fields >= 1")
         self.cmap = cmap
         self.n = int(n_particles)
         self.motion = MotionNoise(translation_rel=odometry_noise, heading_per_m=self.config.heading_noise_per_m,
                                   heading_rel=odometry_noise)
         self._rng = np.random.default_rng(seed)
-        self._field: LikelihoodField | None = None
+        self._fields: list[LikelihoodField] = []   # most recently used first
         self._global: GlobalLocalizer | None = None
         self._n_matched = 0
         self.particles = np.zeros((self.n, 3))
         self.log_w = np.zeros(self.n)
         self._w: np.ndarray | None = None
-        self._alpha = 1.0
         cov = check_prior(prior, prior_sigma)
         self._start(prior.as_array(), cov)
 
@@ -106,7 +129,7 @@ class ParticleFilter(GlobalSearchHandoff):
         A global search that is still running keeps the map it started with until it converges.
         """
         self.cmap = cmap
-        self._field = None
+        self._fields = []
 
     # -- filter steps (predict/update/searching come from GlobalSearchHandoff) ----------------------------------
     def _propagate(self, dx: float, dy: float, dheading: float) -> None:
@@ -118,25 +141,32 @@ class ParticleFilter(GlobalSearchHandoff):
         self._start(fix.start, fix.start_cov)
 
     def _update_local(self, det: np.ndarray) -> None:
-        """Weight the particles by checked detections (k, 4)."""
+        """Weight the particles by checked detections (k, 4), one likelihood table per sigma group."""
         if not len(det):
             return
-        fld = self._field_for(det)
-        if fld is None:  # the cloud spread beyond what the particles can sample: search globally again
-            self._start(*self._moments(self._weights()))
-            self._update(det)
-            return
-        ll = fld.log_likelihood(self.particles[:, 0], self.particles[:, 1], self.particles[:, 2], det)
-        self.log_w += self._alpha * ll.sum(axis=1)
+        log_l = np.zeros(self.n)
+        explained: list[np.ndarray] = []    # per group (n, k_g): detection matched a catalog crater, per particle
+        for group in sigma_groups(det[:, 3], self.config.sigma_group_ratio):
+            found = self._field_for(det[group])
+            if found is None:  # the cloud spread beyond what the particles can sample: search globally again
+                self._start(*self._moments(self._weights()))
+                self._update(det)
+                return
+            fld, alpha = found
+            ll = fld.log_likelihood(self.particles[:, 0], self.particles[:, 1], self.particles[:, 2], det[group])
+            log_l += alpha * ll.sum(axis=1)
+            explained.append(ll > fld.log_clutter + 1.0)
+        self.log_w += log_l
         self.log_w -= self.log_w.max()
         self._w = None
         best = int(np.argmax(self.log_w))
-        self._n_matched = int(np.count_nonzero(ll[best] > fld.log_clutter + 1.0))
+        self._n_matched = int(sum(np.count_nonzero(e[best]) for e in explained))
         if self._neff() < self.config.resample_neff * self.n:
             self._resample()
 
-    def _field_for(self, det: np.ndarray) -> LikelihoodField | None:
-        """The lookup table for these detections, rebuilt when the particles or their sensing reach leave it.
+    def _field_for(self, det: np.ndarray) -> tuple[LikelihoodField, float] | None:
+        """The lookup table for detections of one sigma group and its likelihood exponent; a table is reused
+        while it covers the particles' sensing reach at a kernel sigma within 15 %, else rebuilt.
 
         None when, at a rebuild, the particle cloud has grown too wide for the particles to cover it.
         """
@@ -144,15 +174,18 @@ class ParticleFilter(GlobalSearchHandoff):
         sig_det = np.nanmedian(det[:, 3]) if np.isfinite(det[:, 3]).any() else meas.position_sigma_m
         reach = float(np.hypot(det[:, 0], det[:, 1]).max())
         lo, hi = self.particles[:, :2].min(axis=0) - reach, self.particles[:, :2].max(axis=0) + reach
-        sigma, self._alpha = self._error_model(sig_det, lo, hi)
-        fld = self._field
-        if fld is None or not fld.contains(lo[0], lo[1], hi[0], hi[1]) or abs(fld.sigma_m / sigma - 1.0) > 0.15:
-            if not self._covered(self._moments(self._weights())[1]):
-                return None
-            half = max(meas.half_size_m, 0.5 * float((hi - lo).max()) + 20.0)
-            center = (float(0.5 * (lo[0] + hi[0])), float(0.5 * (lo[1] + hi[1])))
-            fld = self._field = LikelihoodField(self.cmap, center, half, sigma, meas)
-        return fld
+        sigma, alpha = self._error_model(sig_det, lo, hi)
+        for i, fld in enumerate(self._fields):
+            if fld.contains(lo[0], lo[1], hi[0], hi[1]) and abs(fld.sigma_m / sigma - 1.0) <= 0.15:
+                self._fields.insert(0, self._fields.pop(i))
+                return fld, alpha
+        if not self._covered(self._moments(self._weights())[1]):
+            return None
+        half = max(meas.half_size_m, 0.5 * float((hi - lo).max()) + 20.0)
+        center = (float(0.5 * (lo[0] + hi[0])), float(0.5 * (lo[1] + hi[1])))
+        self._fields = [LikelihoodField(self.cmap, center, half, sigma, meas)] + \
+            self._fields[: self.config.max_fields - 1]
+        return self._fields[0], alpha
 
     def _error_model(self, sig_det: float, lo: np.ndarray, hi: np.ndarray) -> tuple[float, float]:
         """Kernel sigma (m: detection and catalog errors combined) and likelihood exponent for the box lo-hi."""

@@ -1,10 +1,11 @@
 """Localization benchmark (issue 2): the seed paper's Monte Carlo environment and harder scenarios.
 
     python -m pipelines.bench.loc [--quick] [--only SCENARIO ...] [--out build/bench/loc.json] [--seed0 1000]
+                                  [--jobs N]
 
 Prints a table (final error median / p95 / max, heading p95, NEES, error / CRB, dead reckoning, ms per step) and
 the issue's targets, writes JSON and PNG figures under build/bench/. Reported seeds start at 1000; the estimators
-were tuned on seeds 0-19 only.
+were tuned on seeds 0-99 only.
 """
 from __future__ import annotations
 
@@ -13,7 +14,9 @@ import json
 import logging
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -22,15 +25,16 @@ from threadpoolctl import threadpool_limits
 from catalog.atomic import write_text_atomic
 from onboard import ParametricLocalizer, ParticleFilter, Pose
 from pipelines.bench import loc_plots
-from pipelines.bench.loc_run import ESTIMATORS, run_once, summarize
-from pipelines.bench.loc_world import World, WorldConfig, density_from_count, detect, make_world, read_scc
+from pipelines.bench.loc_run import ESTIMATORS, Run, run_once, summarize
+from pipelines.bench.loc_world import (GYRO_DRIFT_RAD_PER_M, World, WorldConfig, density_from_count, detect,
+                                      make_world, read_scc)
 
 log = logging.getLogger("bench.loc")
 REPO = Path(__file__).resolve().parents[2]
 COUNTS = REPO.parent / "shared" / "data" / "crater_counts"
 
 PAPER = WorldConfig()
-HARD_SENSOR = dict(p_detect=0.8, false_per_step=1.0, catalog_sigma_m=1.0)
+HARD_SENSOR = dict(p_detect=0.8, false_per_step=1.0, catalog_sigma_m=1.0, heading_per_m=GYRO_DRIFT_RAD_PER_M)
 
 
 @dataclass(frozen=True)
@@ -65,6 +69,8 @@ def scenarios(quick: bool) -> list[Scenario]:
     """The benchmark's scenarios; ``quick`` shrinks runs and traverses to a smoke test."""
     s = [Scenario("paper", PAPER, 200, "seed paper: 400 m tile, 100 craters, sigma 3 m / 1 m, 2 % odometry",
                   protocol_runs=50),
+         Scenario("paper_gyro", replace(PAPER, heading_per_m=GYRO_DRIFT_RAD_PER_M), 50,
+                  "paper + 0.0005 rad/m heading drift"),
          Scenario("paper_mask25", replace(PAPER, catalog_missing=0.25), 50, "paper, 25 % of craters not in catalog"),
          Scenario("paper_mask50", replace(PAPER, catalog_missing=0.5), 50, "paper, 50 % of craters not in catalog"),
          Scenario("hard", replace(PAPER, catalog_missing=0.5, **HARD_SENSOR), 50,
@@ -73,8 +79,9 @@ def scenarios(quick: bool) -> list[Scenario]:
          Scenario("prior150_1km", replace(PAPER, size_m=1000.0, n_craters=625, length_m=200.0,
                                           prior_sigma=(150.0, 150.0, 10.0)), 50,
                   "1 km tile, paper density, prior 150 m / 10 deg"),
-         Scenario("traverse5km", replace(PAPER, size_m=2000.0, n_craters=2500, length_m=5000.0), 5,
-                  "5 km drive on a 2 km tile, paper density")]
+         Scenario("traverse5km", replace(PAPER, size_m=2000.0, n_craters=2500, length_m=5000.0,
+                                         heading_per_m=GYRO_DRIFT_RAD_PER_M), 5,
+                  "5 km drive on a 2 km tile, paper density, heading drift")]
     for scc, tag in (("CE-6 8-km vicinity.scc", "ce6"), ("c7.scc", "ce5_c7"), ("c2.scc", "ce5_c2")):
         real = real_density_world(scc)
         if real is not None:
@@ -83,6 +90,21 @@ def scenarios(quick: bool) -> list[Scenario]:
         s = [replace(x, n_runs=2, protocol_runs=0, world=replace(x.world, length_m=min(x.world.length_m, 60.0)))
              for x in s if x.name in ("paper", "hard", "prior30")]
     return s
+
+
+def _run_indexed(sc: Scenario, seed0: int, i: int) -> Run:
+    """Run ``i`` of scenario ``sc`` on one thread (the first keeps particle snapshots for the figure)."""
+    with threadpool_limits(1):
+        return run_once(sc.world, seed0 + i, sc.n_particles, snapshot_every=15 if i == 0 else 0)
+
+
+def run_many(sc: Scenario, seed0: int, jobs: int) -> list[Run]:
+    """The ``sc.n_runs`` runs of a scenario (seeds ``seed0 + i``), in ``jobs`` worker processes when > 1; the
+    results do not depend on ``jobs``."""
+    if jobs <= 1:
+        return [_run_indexed(sc, seed0, i) for i in range(sc.n_runs)]
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        return list(pool.map(partial(_run_indexed, sc, seed0), range(sc.n_runs)))
 
 
 def speed(n_particles: int = 10_000, n_det: int = 20, reps: int = 200, seed: int = 0) -> dict:
@@ -193,7 +215,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="smoke run: 3 scenarios, 2 runs, 60 m traverses")
     ap.add_argument("--out", type=Path, default=REPO / "build" / "bench" / "loc.json")
     ap.add_argument("--only", nargs="+", metavar="SCENARIO", help="run only these scenarios (names as in the table)")
-    ap.add_argument("--seed0", type=int, default=1000, help="first seed (tuning used seeds 0-19)")
+    ap.add_argument("--seed0", type=int, default=1000, help="first seed (tuning used seeds 0-99)")
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="worker processes for the Monte Carlo runs (results do not depend on it; the speed "
+                         "figures are always measured in this process)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", stream=sys.stderr)
     logging.getLogger("onboard").setLevel(logging.WARNING)
@@ -205,8 +230,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.only and sc.name not in args.only:
                 continue
             t0 = time.time()
-            runs = [run_once(sc.world, args.seed0 + i, sc.n_particles, snapshot_every=15 if i == 0 else 0)
-                    for i in range(sc.n_runs)]
+            runs = run_many(sc, args.seed0, args.jobs)
             res["scenarios"][sc.name] = summarize(runs, sc.world)
             res["configs"][sc.name] = {"note": sc.note, "n_particles": sc.n_particles, **asdict(sc.world)}
             if 0 < sc.protocol_runs < len(runs):

@@ -8,6 +8,8 @@ import numpy as np
 
 from onboard import ParametricLocalizer, ParticleFilter, Pose
 from onboard.crb import PosteriorCRB
+from onboard.parametric import ParametricConfig
+from onboard.particle_filter import PFConfig
 from onboard.geometry import compose, wrap_angle
 from pipelines.bench.loc_world import WorldConfig, detect, make_traverse, make_world, odometry
 
@@ -59,9 +61,12 @@ def run_once(cfg: WorldConfig, seed: int, n_particles: int, snapshot_every: int 
     odo = odometry(poses, cfg, rng)
     sig = np.array(cfg.prior_sigma_rad)
     prior = Pose.from_array(poses[0].as_array() + rng.standard_normal(3) * sig)
+    drift = cfg.heading_per_m  # the estimators know the world's odometry error model
     est = {"pf": ParticleFilter(world.catalog, prior, tuple(sig), n_particles=n_particles,
-                                odometry_noise=cfg.translation_rel, seed=seed),
-           "gm": ParametricLocalizer(world.catalog, prior, tuple(sig), odometry_noise=cfg.translation_rel)}
+                                odometry_noise=cfg.translation_rel, seed=seed,
+                                config=PFConfig(heading_noise_per_m=drift)),
+           "gm": ParametricLocalizer(world.catalog, prior, tuple(sig), odometry_noise=cfg.translation_rel,
+                                     config=ParametricConfig(heading_noise_per_m=drift))}
     tracks = {k: Track() for k in ESTIMATORS}
     bound = PosteriorCRB(np.diag(sig**2), cfg.motion())
     dr = prior

@@ -16,6 +16,9 @@ from onboard import CraterMap, Pose
 from onboard.geometry import compose, map_to_rover, wrap_angle
 from onboard.motion import MotionNoise
 
+#: Heading drift (rad/m) of the harder scenarios: 0.03 deg per metre, a wheel-odometry/gyro figure.
+GYRO_DRIFT_RAD_PER_M = 0.0005
+
 
 @dataclass(frozen=True)
 class WorldConfig:
@@ -27,7 +30,9 @@ class WorldConfig:
     p_detect: probability of detecting an in-range crater. false_per_step: mean false detections per step.
     catalog_missing: fraction of craters absent from the catalog. catalog_sigma_m: catalog position error (m).
     length_m, step_m: traverse length and odometry/detection step (m).
-    prior_sigma: prior 1-sigma (m, m, deg). translation_rel, heading_per_m: odometry errors (fraction, rad/m).
+    prior_sigma: prior 1-sigma (m, m, deg). translation_rel: odometry error of every increment (forward, lateral
+    and turn) as a fraction of it, the seed paper's "2 % odometry noise". heading_per_m: an extra heading drift per
+    metre driven (rad/m, gyro-like); 0 in the paper's environment, ``GYRO_DRIFT_RAD_PER_M`` in the harder scenarios.
     """
 
     size_m: float = 400.0
@@ -46,7 +51,7 @@ class WorldConfig:
     step_m: float = 2.0
     prior_sigma: tuple[float, float, float] = (2.0, 2.0, 2.0)
     translation_rel: float = 0.02
-    heading_per_m: float = 0.0005
+    heading_per_m: float = 0.0
 
     @property
     def prior_sigma_rad(self) -> tuple[float, float, float]:

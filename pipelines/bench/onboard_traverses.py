@@ -28,8 +28,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from catalog.atomic import write_text_atomic
-from pipelines.traverse import BUILD_ROOT, TraverseRunConfig, check_built, format_traverse_table, run_traverse
+from pipelines.traverse import (BUILD_ROOT, LOCALIZERS, SENSORS, TraverseRunConfig, check_built,
+                                format_traverse_table, run_traverse)
 
 log = logging.getLogger("pipelines.bench.onboard_traverses")
 
@@ -53,10 +56,17 @@ DRIVES: dict[str, TraverseRunConfig] = {
 }
 
 
+REPEAT_SEED_STEP = 100   # repeat k of a drive uses the drive's seed + k * REPEAT_SEED_STEP (all held out)
+
+
 def run_drives(site: str | None, names: list[str], build_root: Path,
-               sensors: tuple[str, ...] | None = None) -> dict[str, Any]:
+               sensors: tuple[str, ...] | None = None, repeats: int = 1) -> dict[str, Any]:
     """Run the named drives of ``DRIVES`` on ``site`` (default: each drive's own, ``DRIVE_SITES``) with
     ``sensors`` (default each drive's own); returns {drive: traverse summary + wall seconds}.
+
+    ``repeats`` > 1 drives each route again with other seeds (odometry noise, sensor noise, initial-pose draw and
+    the random part of the route): the extra runs are keyed ``<drive>_r<k>``, and ``<drive>_pooled`` holds, per
+    sensor and localizer, the median and the worst over the repeats of each metric (``pooled_metrics``).
 
     With ``site`` None, a drive whose own site is not built is skipped (a warning, and {"skipped": reason} in the
     result) as long as another drive can run; otherwise the missing site raises FileNotFoundError.
@@ -75,13 +85,39 @@ def run_drives(site: str | None, names: list[str], build_root: Path,
             log.warning("skipping drive %s: %s", name, missing[name])
             out[name] = {"skipped": missing[name]}
             continue
-        config = DRIVES[name] if sensors is None else dataclasses.replace(DRIVES[name], sensors=sensors)
+        base = DRIVES[name] if sensors is None else dataclasses.replace(DRIVES[name], sensors=sensors)
         drive_site = site or DRIVE_SITES[name]
-        t0 = time.perf_counter()
-        summary = run_traverse(drive_site, config, build_root,
-                               out_dir=build_root / drive_site / "traverse_bench" / name)
-        out[name] = {**summary, "wall_s": time.perf_counter() - t0}
-        print(f"\n{name}: {config.steps} x {config.step_m:g} m\n{format_traverse_table(summary)}", flush=True)
+        runs = []
+        for k in range(repeats):
+            key = name if k == 0 else f"{name}_r{k}"
+            config = dataclasses.replace(base, seed=base.seed + k * REPEAT_SEED_STEP)
+            t0 = time.perf_counter()
+            summary = run_traverse(drive_site, config, build_root,
+                                   out_dir=build_root / drive_site / "traverse_bench" / key)
+            out[key] = {**summary, "wall_s": time.perf_counter() - t0}
+            runs.append(summary)
+            print(f"\n{key} (seed {config.seed}): {config.steps} x {config.step_m:g} m\n"
+                  f"{format_traverse_table(summary)}", flush=True)
+        if repeats > 1:
+            out[f"{name}_pooled"] = pooled_metrics(runs)
+    return out
+
+
+POOLED_KEYS = ("position_err_median_m", "position_err_p997_m", "heading_err_p997_deg", "dead_reckoning_final_m")
+
+
+def pooled_metrics(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per sensor and localizer over repeated drives: {metric: {"median": m, "max": m, "values": [...]}} for the
+    ``POOLED_KEYS`` (metres / degrees as in the traverse summary)."""
+    out: dict[str, Any] = {"n_runs": len(runs)}
+    for sensor in SENSORS:
+        for loc in LOCALIZERS:
+            rows = [r[sensor][loc] for r in runs if isinstance(r.get(sensor), dict) and loc in r[sensor]]
+            if not rows:
+                continue
+            out.setdefault(sensor, {})[loc] = {
+                k: {"median": float(np.median(v)), "max": float(np.max(v)), "values": v}
+                for k in POOLED_KEYS if (v := [float(r[k]) for r in rows if r.get(k) is not None])}
     return out
 
 
@@ -92,6 +128,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--site", default=None, help="built site under --build-root (default: each drive's own)")
     parser.add_argument("--drives", default=",".join(DRIVES), help=f"comma list of {','.join(DRIVES)}")
     parser.add_argument("--sensors", default=None, help="comma list of lidar,stereo (default: each drive's own)")
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="drive each route this many times with other held-out seeds (default: %(default)s)")
     parser.add_argument("--build-root", type=Path, default=BUILD_ROOT)
     parser.add_argument("--out", type=Path, default=OUT_JSON)
     args = parser.parse_args(argv)
@@ -102,7 +140,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         sensors = None if args.sensors is None else tuple(s for s in args.sensors.split(",") if s)
-        result = run_drives(args.site, names, args.build_root, sensors)
+        if args.repeats < 1:
+            raise ValueError(f"--repeats: need >= 1, got {args.repeats}")
+        result = run_drives(args.site, names, args.build_root, sensors, args.repeats)
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -18,8 +18,7 @@ from catalog.db.writer import CatalogConfig
 from onboard import CraterMap, Estimate, Pose
 from onboard.detect.types import CraterDetections
 from onboard.geometry import map_to_rover
-from onboard.localizer import (GateConfig, Localizer, LocalizerConfig, RecoveryConfig, gate_detections,
-                               sigma_groups)
+from onboard.localizer import GateConfig, Localizer, LocalizerConfig, RecoveryConfig, gate_detections
 from onboard.tiles import TileCache, TileCatalog
 
 TRUE_POSE = Pose(40.0, -30.0, np.deg2rad(20.0))
@@ -136,11 +135,6 @@ def test_gate_keeps_catalog_craters_and_drops_the_unexplained():
     assert not gate_detections(far, _estimate(pose, 0.3, 0.5), cmap, GateConfig())[0]
     assert gate_detections(far, _estimate(pose, 3.0, 0.5), cmap, GateConfig())[0]
     assert not gate_detections(far, _estimate(pose, 3.0, 0.5), CraterMap([], [], []), GateConfig()).any()
-
-
-def test_sigma_groups_split_near_and_far_detections():
-    groups = sigma_groups(np.array([0.5, 3.0, 0.6, np.nan, 0.9, 2.5]), ratio=2.0)
-    assert [g.tolist() for g in groups] == [[0, 2, 4], [5, 1], [3]]
 
 
 def test_tile_cache_reads_only_tiles_coming_into_range(catalog_dir, world):

@@ -4,6 +4,7 @@ import pytest
 
 from onboard import CraterMap, ParticleFilter, Pose
 from onboard.likelihood_field import LikelihoodField, MeasurementConfig
+from onboard.particle_filter import PFConfig, sigma_groups
 
 
 @pytest.fixture
@@ -83,3 +84,34 @@ def test_tempering_discounts_repeated_catalog_errors():
     assert cfg.tempering(9.0, 0.0) == 1.0  # exact catalog: sightings are independent
     assert cfg.tempering(9.0, 1.0) == pytest.approx(10.0 / 19.0)
     assert cfg.tempering(9.0, 4.0) < cfg.tempering(9.0, 1.0)
+
+
+def test_sigma_groups_split_near_and_far_detections():
+    groups = sigma_groups(np.array([0.5, 3.0, 0.6, np.nan, 0.9, 2.5]), ratio=2.0)
+    assert [g.tolist() for g in groups] == [[0, 2, 4], [5, 1], [3]]
+
+
+def test_each_detection_counts_with_its_own_sigma():
+    """Precise near detections (0.2 m) beside poor ones (4 m): the posterior is as tight as the precise ones allow,
+    not blurred to one shared kernel."""
+    rng = np.random.default_rng(6)
+    cmap = CraterMap(rng.uniform(-200, 200, 500), rng.uniform(-200, 200, 500), rng.uniform(2, 20, 500))
+    truth = Pose(0.0, 0.0, 0.0)
+    det = detections_at(cmap, truth, np.random.default_rng(3), sigma=0.0)
+    near = np.hypot(det[:, 0], det[:, 1]) < 25
+    assert near.sum() >= 2 and (~near).sum() >= 2
+    rng = np.random.default_rng(4)
+    sig = np.where(near, 0.2, 4.0)
+    noisy = np.column_stack([det[:, :2] + rng.standard_normal((len(det), 2)) * sig[:, None], det[:, 2], sig])
+
+    def posterior_std(d):
+        pf = ParticleFilter(cmap, Pose(0.5, -0.5, 0.0), (1.5, 1.5, 0.02), n_particles=6000, seed=2)
+        pf.update(d)
+        return pf.estimate().position_std_m
+
+    mixed = posterior_std(noisy)
+    shared = posterior_std(np.column_stack([noisy[:, :3], np.full(len(noisy), np.median(sig))]))
+    precise_only = posterior_std(noisy[near])
+    assert mixed < 0.6 * shared and mixed <= precise_only * 1.05
+    with pytest.raises(ValueError, match="sigma_group_ratio"):
+        ParticleFilter(cmap, truth, (1.0, 1.0, 0.01), config=PFConfig(sigma_group_ratio=1.0))

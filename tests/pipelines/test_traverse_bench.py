@@ -33,3 +33,29 @@ def test_drive_on_an_unbuilt_site_is_skipped_when_others_can_run(tmp_path, monke
     assert ran == ["demo"] and "make map SITE=loop2k" in out["multi_tile"]["skipped"]
     with pytest.raises(FileNotFoundError, match="make map SITE=loop2k"):
         onboard_traverses.run_drives(None, ["multi_tile"], tmp_path)
+
+
+def test_repeats_use_new_seeds_and_pool_per_sensor_and_localizer(tmp_path, monkeypatch):
+    (tmp_path / "demo" / "site").mkdir(parents=True)
+    (tmp_path / "demo" / "site" / "site.json").write_text("{}")
+    (tmp_path / "demo" / "catalog").mkdir()
+    (tmp_path / "demo" / "catalog" / "manifest.json").write_text("{}")
+    seeds = []
+
+    def fake(site, config, root, out_dir):
+        seeds.append(config.seed)
+        err = float(len(seeds))                       # 1, 2, 3 m for the three repeats
+        metrics = {"position_err_median_m": err, "position_err_p997_m": 2 * err, "heading_err_p997_deg": err,
+                   "dead_reckoning_final_m": 5.0}
+        return {"lidar": {"pf": metrics}}
+
+    monkeypatch.setattr(onboard_traverses, "run_traverse", fake)
+    monkeypatch.setattr(onboard_traverses, "format_traverse_table", lambda summary: "")
+    out = onboard_traverses.run_drives(None, ["apollo"], tmp_path, repeats=3)
+    base = DRIVES["apollo"].seed
+    assert seeds == [base, base + 100, base + 200]
+    assert {"apollo", "apollo_r1", "apollo_r2", "apollo_pooled"} <= set(out)
+    pooled = out["apollo_pooled"]["lidar"]["pf"]
+    assert pooled["position_err_median_m"]["median"] == 2.0 and pooled["position_err_p997_m"]["max"] == 6.0
+    assert out["apollo_pooled"]["n_runs"] == 3 and "stereo" not in out["apollo_pooled"]
+    assert main(["--drives", "apollo", "--repeats", "0", "--build-root", str(tmp_path)]) == 2
