@@ -73,8 +73,9 @@ class GlobalDemConfig:
     weights: scorer weights file (None = :data:`DEFAULT_SCORER_WEIGHTS`).
     candidate_min_score: hypotheses scoring below this are dropped before NMS (0.05).
     nms_iou: ground circle IoU above which two hypotheses are one crater (0.2).
-    min_confidence: craters scoring below this are dropped (0.8; on 60-90 E with the scorer trained
-        on 0-60 E this gave P 0.83 / R 0.73, the best F1 of the cuts 0.5-0.9).
+    min_confidence: craters scoring below this are dropped (0.7: of the cuts 0.5-0.9, the one with
+        the highest recall at precision >= 0.85 on 0-90 E scored two-fold, each 45-degree half by a
+        scorer trained on the other: P 0.92 / R 0.74; the shipped scorer is trained on all of 0-90 E).
     """
 
     scale_space: ScaleSpaceConfig = field(default_factory=lambda: ScaleSpaceConfig(
@@ -85,7 +86,7 @@ class GlobalDemConfig:
     weights: Path | None = None
     candidate_min_score: float = 0.05
     nms_iou: float = 0.2
-    min_confidence: float = 0.8
+    min_confidence: float = 0.7
 
 
 def _row_scale(x_scale: np.ndarray | None, rows: np.ndarray) -> np.ndarray:

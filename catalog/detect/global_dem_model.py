@@ -1,7 +1,8 @@
 """Rim scorer of the global-DEM detector: a small rotation-invariant network on polar height images.
 
-Each ray of a polar image (see :func:`catalog.detect.global_dem.polar_profiles`) goes through
-the same 1-D convolutions along the radius; the per-ray features are pooled over the rays (mean and
+Each ray of a polar image (see :func:`catalog.detect.global_dem.polar_profiles`), as two channels
+(the heights and the heights over the image's own relief), goes through the same 1-D convolutions
+along the radius; the per-ray features are pooled over the rays (mean and
 standard deviation, so the score does not depend on where the rays start or their direction) and
 joined with the ray-averaged profile and log(D / 8 px) before a two-layer head. Output: the
 probability that the circle matches a catalogued crater under the project's matching rule.
@@ -22,13 +23,23 @@ from torch import nn
 class ScorerConfig:
     """Network shape: input rays / samples (32 / 24, as ``PolarConfig``), ``channels`` of the ray
     convolutions (16), ``hidden`` units of the head (64), ``clip``: polar heights are clipped to
-    +-clip fresh depths (5.0)."""
+    +-clip fresh depths (5.0).
+
+    relief_channel: also feed each polar image divided by its own relief (standard deviation of the
+        clipped heights, floored at ``relief_floor`` fresh depths, 0.05) as a second ray channel, and
+        log(relief) to the head, so shallow degraded craters reach the convolutions at full contrast
+        (True; on LDEM_4 0-90 E, two-fold by longitude, it raised precision by 0.02-0.05 at every cut
+        0.4-0.9, recall within one crater of 158 or better; False = the single-channel network of the
+        first weights).
+    """
 
     n_rays: int = 32
     n_samples: int = 24
     channels: int = 16
     hidden: int = 64
     clip: float = 5.0
+    relief_channel: bool = True
+    relief_floor: float = 0.05
 
 
 class RimScorer(nn.Module):
@@ -39,30 +50,48 @@ class RimScorer(nn.Module):
         self.config = config
         ch = config.channels
         self.ray = nn.Sequential(
-            nn.Conv1d(1, ch, 5, padding=2), nn.ReLU(),
+            nn.Conv1d(2 if config.relief_channel else 1, ch, 5, padding=2), nn.ReLU(),
             nn.Conv1d(ch, ch, 5, padding=2, stride=2), nn.ReLU(),
             nn.Conv1d(ch, ch, 3, padding=1, stride=2), nn.ReLU())
         ray_len = (config.n_samples + 3) // 4
-        self.head = nn.Sequential(nn.Linear(2 * ch * ray_len + config.n_samples + 1, config.hidden), nn.ReLU(),
+        n_scalars = 2 if config.relief_channel else 1
+        self.head = nn.Sequential(nn.Linear(2 * ch * ray_len + config.n_samples + n_scalars, config.hidden), nn.ReLU(),
                                   nn.Linear(config.hidden, 1))
 
     def forward(self, polar: torch.Tensor, log_diameter: torch.Tensor) -> torch.Tensor:
         """``polar`` (k, n_rays, n_samples) normalised heights, ``log_diameter`` (k,) = log(D / 8 px)."""
         polar = polar.clamp(-self.config.clip, self.config.clip)
         k, rays, samples = polar.shape
-        feat = self.ray(polar.reshape(k * rays, 1, samples)).reshape(k, rays, -1)
-        pooled = torch.cat([feat.mean(1), feat.std(1), polar.mean(1), log_diameter[:, None]], 1)
+        channels, scalars = [polar], [log_diameter[:, None]]
+        if self.config.relief_channel:
+            relief = polar.reshape(k, -1).std(1).clamp_min(self.config.relief_floor)
+            channels.append(polar / relief[:, None, None])
+            scalars.append(torch.log(relief)[:, None])
+        rays_in = torch.stack(channels, 2).reshape(k * rays, len(channels), samples)
+        feat = self.ray(rays_in).reshape(k, rays, -1)
+        pooled = torch.cat([feat.mean(1), feat.std(1), polar.mean(1), *scalars], 1)
         return self.head(pooled)[:, 0]
 
-    def score(self, polar: np.ndarray, diameter_px: np.ndarray, batch: int = 4096) -> np.ndarray:
-        """Probabilities (k,) for polar images (k, n_rays, n_samples) of circles of ``diameter_px``."""
+    def score(self, polar: np.ndarray, diameter_px: np.ndarray, batch: int = 256, threads: int = 1) -> np.ndarray:
+        """Probabilities (k,) for polar images (k, n_rays, n_samples) of circles of ``diameter_px``.
+
+        Runs in batches of ``batch`` hypotheses on ``threads`` torch CPU threads (restored afterwards):
+        the per-ray convolutions are tiny, so small batches stay in cache and one thread wastes nothing
+        (measured on the shared 2-core machine: 1.0 s CPU per 4096 hypotheses at batch 256 on one
+        thread, 2.3-2.8 s with two threads or batch 4096).
+        """
         self.eval()
         out = []
-        with torch.no_grad():
-            for i in range(0, len(polar), batch):
-                x = torch.from_numpy(np.ascontiguousarray(polar[i:i + batch], np.float32))
-                d = torch.from_numpy(log_diameter(diameter_px[i:i + batch]))
-                out.append(torch.sigmoid(self(x, d)).numpy())
+        previous = torch.get_num_threads()
+        torch.set_num_threads(threads)
+        try:
+            with torch.no_grad():
+                for i in range(0, len(polar), batch):
+                    x = torch.from_numpy(np.ascontiguousarray(polar[i:i + batch], np.float32))
+                    d = torch.from_numpy(log_diameter(diameter_px[i:i + batch]))
+                    out.append(torch.sigmoid(self(x, d)).numpy())
+        finally:
+            torch.set_num_threads(previous)
         return np.concatenate(out) if out else np.zeros(0, np.float32)
 
 

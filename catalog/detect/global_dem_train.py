@@ -8,7 +8,7 @@ Only the eastern hemisphere has a catalog, and the default trains on 0-90 E so t
 a held-out check (the western hemisphere is the acceptance hold-out). Augmentation: random ray
 rotation and mirror. Everything random draws from ``--seed``.
 
-Reproduce the shipped weights (about 5-10 min on 2 CPU cores)::
+Reproduce the shipped weights (about 20 min on the shared 2-core machine at load ~12)::
 
     python -m catalog.detect.global_dem_train --lola ../shared/data/lola --out models/lola_rim_scorer
 """
@@ -50,7 +50,8 @@ LOG = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Training settings (chosen with 0-60 E for training and 60-90 E for validation).
+    """Training settings (epochs etc. chosen with 0-60 E for training and 60-90 E for validation; the
+    relief channel of the scorer with 0-45 / 45-90 E two-fold, see :class:`ScorerConfig`).
 
     train_lon / val_lon: longitude ranges (degrees E) of the training and (optional) validation hypotheses.
     max_abs_lat: hypotheses beyond this latitude are not used (62; the scoring cut is 60).

@@ -88,9 +88,10 @@ def test_anisotropic_pixels_make_rays_circular_on_the_ground():
     assert polar[0].std(axis=0).max() < 0.05
 
 
-def test_scorer_is_invariant_to_ray_rotation_and_mirror():
+@pytest.mark.parametrize("relief_channel", [False, True])
+def test_scorer_is_invariant_to_ray_rotation_and_mirror(relief_channel):
     torch.manual_seed(0)
-    model = RimScorer(ScorerConfig())
+    model = RimScorer(ScorerConfig(relief_channel=relief_channel))
     polar = np.random.default_rng(1).normal(size=(5, 32, 24)).astype(np.float32)
     d = np.array([8.0, 10.0, 20.0, 40.0, 80.0])
     base = model.score(polar, d)
@@ -101,7 +102,7 @@ def test_scorer_is_invariant_to_ray_rotation_and_mirror():
 
 def test_scorer_round_trip(tmp_path):
     torch.manual_seed(0)
-    model = RimScorer(ScorerConfig(channels=4, hidden=8))
+    model = RimScorer(ScorerConfig(channels=4, hidden=8, relief_channel=True))
     path = tmp_path / "scorer.pt"
     save_scorer(model, path, {"note": "test"})
     loaded = load_scorer(path)
@@ -109,6 +110,27 @@ def test_scorer_round_trip(tmp_path):
     np.testing.assert_allclose(loaded.score(polar, np.full(3, 12.0)), model.score(polar, np.full(3, 12.0)))
     with pytest.raises(FileNotFoundError, match="missing.pt"):
         load_scorer(tmp_path / "missing.pt")
+
+
+def test_relief_channel_sees_shallow_craters_at_full_contrast():
+    torch.manual_seed(0)
+    config = ScorerConfig(relief_channel=True)
+    model = RimScorer(config)
+    with torch.no_grad():  # silence every input that carries the absolute height scale
+        model.ray[0].weight[:, 0] = 0.0
+        model.head[0].weight[:, -(config.n_samples + 2):] = 0.0  # ray-mean profile, log D, log relief
+    polar = np.random.default_rng(3).uniform(-1.0, 1.0, size=(4, 32, 24)).astype(np.float32)
+    d = np.full(4, 12.0)
+    np.testing.assert_allclose(model.score(0.2 * polar, d), model.score(polar, d), atol=1e-5)
+    # the plain network does see the scale
+    plain = RimScorer(ScorerConfig())
+    assert np.abs(plain.score(0.2 * polar, d) - plain.score(polar, d)).max() > 1e-4
+
+
+def test_scoring_restores_the_torch_thread_count():
+    before = torch.get_num_threads()
+    RimScorer(ScorerConfig()).score(np.zeros((2, 32, 24), np.float32), np.full(2, 10.0), threads=1)
+    assert torch.get_num_threads() == before
 
 
 def test_matches_any_allows_several_hypotheses_per_crater():
@@ -142,7 +164,7 @@ def test_shipped_scorer_finds_fresh_craters_and_not_noise():
 @pytest.mark.slow
 @pytest.mark.skipif(not DEFAULT_SCORER_WEIGHTS.is_file(), reason="global-DEM scorer weights not built")
 def test_lola_tuning_half_scores(shared_data):
-    """LDEM_4 0-90 E (the scorer's training half, so optimistic) vs Head 2010: measured P 0.96 / R 0.75."""
+    """LDEM_4 0-90 E (the scorer's training half, so optimistic) vs Head 2010: measured P 0.95 / R 0.75."""
     from catalog.detect.global_dem_eval import detect_lola, score_lola
     found = detect_lola(shared_data / "lola")
     scores = score_lola(found, shared_data / "lola", (0.0, 90.0))
