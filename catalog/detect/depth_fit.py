@@ -52,7 +52,9 @@ class DepthFitConfig:
     psf_sigma_px: Gaussian sigma of the DTM's effective point-spread function, raster pixels; None = estimate it
         from the craters (lower envelope of their total blur, see ``psf_quantile``). A NAC-like DTM posted every
         p pixels with ~1.2 posts of smoothing has sigma ~ 1.3 p (box, smoothing and resampling in quadrature).
-    psf_quantile / psf_min_craters / psf_max_craters: quantile of the per-crater total blur taken as the PSF (0.1),
+    psf_quantile / psf_min_craters / psf_max_craters: quantile of the per-crater total blur taken as the PSF (0.12;
+        on sim tuning seeds 10-15 0.10 / 0.12 / 0.14 gave DTM depth biases -10 / -3 / +1 % and, combined with
+        shadow depths, median errors 0.170 / 0.166 / 0.167),
         over at least 30 well-measured craters (fewer: ``psf_default_px``), from at most 400 (an even subsample);
         well measured = covariance depth sigma below ``psf_max_sigma`` (0.1) of the depth.
     psf_default_px: PSF used when it can be neither given nor estimated (0: depths then include the DTM's blur,
@@ -70,7 +72,7 @@ class DepthFitConfig:
     """
 
     psf_sigma_px: float | None = None
-    psf_quantile: float = 0.1
+    psf_quantile: float = 0.12
     psf_min_craters: int = 30
     psf_max_craters: int = 400
     psf_max_sigma: float = 0.1

@@ -3,6 +3,8 @@
 DTM depths are model-based where the DTM's resolution limits them (:mod:`catalog.detect.depth_fit`: a crater
 profile blurred by the DTM's point-spread function, fitted by least squares) and plain rim-to-floor readings where
 the crater is well resolved, or where the model fit fails (the fallback; ``Depths.source`` says which was used).
+Shadow depths invert the dark run along the sun line for a paraboloid: a cast shadow from the sun-side crest, or,
+for short runs at moderate incidence, a lit sun-side wall too dim to tell from shadow.
 
 Pixel units throughout (diameters and depths in pixel heights); callers multiply by the ground
 resolution. Angles in degrees.
@@ -22,6 +24,10 @@ LOG = logging.getLogger(__name__)
 
 #: shadows longer than this fraction of the diameter may be truncated by the far wall
 _MAX_SHADOW_FRACTION = 0.95
+#: samples of the wall tilt (0 to grazing) over which the Lommel-Seeliger brightness ratio is inverted
+_TILT_SAMPLES = 2001
+#: central-difference steps of the shadow-depth sigma propagation: run length (pixels), incidence (degrees)
+_LENGTH_STEP_PX, _INCIDENCE_STEP_DEG = 0.05, 0.1
 
 
 @dataclass(frozen=True)
@@ -34,13 +40,19 @@ class MeasureConfig:
     resolved_psf_fraction: craters whose radius exceeds the DTM's PSF sigma / this (0.12, i.e. R > 8 sigma) are
         resolved and keep the direct rim-to-floor reading (on sim tuning seeds its bias there is < 3 %; a sharp-rimmed
         bowl right at the threshold reads ~9 % low).
-    fallback_sigma_fraction: the rim-to-floor fallback of an unresolved crater (no usable model fit) reads low;
-        its sigma is at least this fraction of its depth (1.0: in effect a lower bound).
+    fallback_sigma_fraction: the rim-to-floor fallback of an unresolved crater (no usable model fit) reads low
+        (-30 % on sim tuning seeds 10-15); its sigma is at least this fraction of its depth (3.0: a reading used
+        only where there is no other, nearly ignored beside a shadow depth; combined median error 0.173 with
+        1.0, 0.170 with 3.0).
     shadow_length_sigma_px: uncertainty of a measured shadow length, pixels (1.0).
     estimated_incidence_sigma_deg: incidence uncertainty when it was estimated from the image (10).
-    shadow_model_sigma_fraction: relative error of the paraboloid shadow model, added in quadrature (0.25: real
-        and simulated bowls are not exact paraboloids; on sim tuning seeds 0-29, 0.25 puts 68 % / 95 % of the
-        shadow-depth errors within 1 / 2 sigma).
+    shadow_model_sigma_fraction: relative error of the paraboloid shadow model, added in quadrature (0.18: real
+        and simulated bowls are not exact paraboloids; on sim tuning seeds 10-15, with ``shadow_dimmed_walls``,
+        0.18 puts 67 % / 92 % of the shadow-depth errors within 1 / 2 sigma).
+    shadow_dimmed_walls: the measured dark run also covers lit sun-side wall that is dimmer than
+        ``shadow_length.dark_fraction`` of level ground (Lommel-Seeliger photometry, nadir view), so a short run
+        can be a dim wall rather than a cast shadow; depths take the shallower of the two readings (True; False =
+        cast shadow only, the plain paraboloid formula).
     shadow_length: measurement of shadow lengths in the image for craters no shadow detector measured.
     """
 
@@ -48,10 +60,11 @@ class MeasureConfig:
     min_valid_fraction: float = 0.3
     depth_fit: DepthFitConfig = field(default_factory=DepthFitConfig)
     resolved_psf_fraction: float = 0.12
-    fallback_sigma_fraction: float = 1.0
+    fallback_sigma_fraction: float = 3.0
     shadow_length_sigma_px: float = 1.0
     estimated_incidence_sigma_deg: float = 10.0
-    shadow_model_sigma_fraction: float = 0.25
+    shadow_model_sigma_fraction: float = 0.18
+    shadow_dimmed_walls: bool = True
     shadow_length: ShadowLengthConfig = field(default_factory=ShadowLengthConfig)
 
 
@@ -118,30 +131,66 @@ def dtm_depths(height_px: np.ndarray | list[np.ndarray], circles: np.ndarray, co
     return Depths(depth_px=depth, sigma_px=sigma, source=source)
 
 
+def dim_wall_tilt_deg(sun_incidence_deg: float, dark_fraction: float) -> float:
+    """Tilt away from the sun (degrees) at which a wall, seen from nadir, is ``dark_fraction`` as bright as level
+    ground under Lommel-Seeliger photometry (radiance ~ mu0 / (mu0 + mu)); steeper walls read as shadow."""
+    incidence = np.radians(sun_incidence_deg)
+    tilt = np.linspace(0.0, 0.5 * np.pi - incidence, _TILT_SAMPLES)
+    mu0, mu = np.cos(incidence + tilt), np.cos(tilt)
+    ratio = (mu0 / (mu0 + mu)) / (np.cos(incidence) / (np.cos(incidence) + 1.0))
+    return float(np.degrees(np.interp(dark_fraction, ratio[::-1], tilt[::-1])))
+
+
+def _paraboloid_shadow_depth(diameter: np.ndarray, length: np.ndarray, sun_incidence_deg: float,
+                             dim_tilt_deg: float | None) -> np.ndarray:
+    """Depth of a paraboloid whose dark run along the sun line is ``length`` (same units as ``diameter``).
+
+    Cast shadow from the sun-side crest: ``d = tan(e) D^2 / (4 (D - L))``. With ``dim_tilt_deg`` (walls tilted
+    more than that read dark too, see :func:`dim_wall_tilt_deg`): the dark run also spans the sun-side wall down
+    to where its slope ``4 d x / D^2`` falls to ``tan(dim)``, ``L = D / 2 - tan(dim) D^2 / (8 d)``; the run is the
+    longer of the two, so the depth is the smaller of their inverses.
+    """
+    with np.errstate(invalid="ignore", divide="ignore"):
+        depth = np.tan(np.radians(90.0 - sun_incidence_deg)) * diameter ** 2 / (4.0 * (diameter - length))
+        if dim_tilt_deg is not None:
+            near_half = diameter - 2.0 * length
+            dim = np.tan(np.radians(dim_tilt_deg)) * diameter ** 2 / (4.0 * np.where(near_half > 0, near_half, np.nan))
+            depth = np.where(near_half > 0, np.fmin(depth, dim), depth)
+    return depth
+
+
 def shadow_depths(diameter_px: np.ndarray, shadow_length_px: np.ndarray, sun_incidence_deg: float,
                   incidence_known: bool = True, config: MeasureConfig = MeasureConfig()) -> Depths:
-    """Depths of paraboloidal bowls from the shadow length along the sun direction.
+    """Depths of paraboloidal bowls from the length of the dark run along the sun direction (pixels).
 
     A ray from the sun-side rim crest at elevation ``e = 90 - incidence`` meets the paraboloid
-    ``z = d ((r / R)^2 - 1)`` after ``L``; solving gives ``d = tan(e) D^2 / (4 (D - L))``. Shadows
-    reaching the far wall (L >= 0.95 D) give a lower bound, reported with a 50 % sigma.
-    Sigma propagates the shadow length and the incidence uncertainty and adds the model error
-    (``config.shadow_model_sigma_fraction`` of the depth).
+    ``z = d ((r / R)^2 - 1)`` after ``L``; solving gives ``d = tan(e) D^2 / (4 (D - L))``. With
+    ``config.shadow_dimmed_walls`` a run may instead end where the lit sun-side wall becomes bright enough
+    (:func:`_paraboloid_shadow_depth`). Shadows reaching the far wall (L >= 0.95 D) give a lower bound, reported
+    with a 50 % sigma. Sigma propagates the shadow length and the incidence uncertainty (numerically) and adds
+    the model error (``config.shadow_model_sigma_fraction`` of the depth).
     """
     diameter = np.asarray(diameter_px, float)
     length = np.asarray(shadow_length_px, float)
-    tan_e = np.tan(np.radians(90.0 - sun_incidence_deg))
     clipped = np.minimum(length, _MAX_SHADOW_FRACTION * diameter)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        depth = tan_e * diameter ** 2 / (4.0 * (diameter - clipped))
-        d_length = depth / (diameter - clipped) * config.shadow_length_sigma_px
-        sigma_inc = 0.0 if incidence_known else config.estimated_incidence_sigma_deg
-        elevation = np.radians(90.0 - sun_incidence_deg)
-        d_angle = depth / (np.sin(elevation) * np.cos(elevation)) * np.radians(sigma_inc)  # d tan(e) / tan(e)
+    sigma_inc = 0.0 if incidence_known else config.estimated_incidence_sigma_deg
+    dark = config.shadow_length.dark_fraction
+
+    def depth_at(run: np.ndarray, incidence: float) -> np.ndarray:
+        tilt = dim_wall_tilt_deg(incidence, dark) if config.shadow_dimmed_walls else None
+        return _paraboloid_shadow_depth(diameter, run, incidence, tilt)
+
+    depth = depth_at(clipped, sun_incidence_deg)
+    dl, di = _LENGTH_STEP_PX, _INCIDENCE_STEP_DEG
+    with np.errstate(invalid="ignore"):
+        d_length = (depth_at(clipped + dl, sun_incidence_deg) - depth_at(clipped - dl, sun_incidence_deg)) \
+            / (2.0 * dl) * config.shadow_length_sigma_px
+        d_angle = (depth_at(clipped, sun_incidence_deg + di) - depth_at(clipped, sun_incidence_deg - di)) \
+            / (2.0 * di) * sigma_inc if sigma_inc else 0.0
         sigma = np.sqrt(d_length ** 2 + d_angle ** 2 + (config.shadow_model_sigma_fraction * depth) ** 2)
     truncated = length >= _MAX_SHADOW_FRACTION * diameter
     sigma = np.where(truncated, np.maximum(sigma, 0.5 * depth), sigma)
-    measurable = np.isfinite(length) & (length > 0)
+    measurable = np.isfinite(length) & (length > 0) & np.isfinite(depth)
     return Depths(depth_px=np.where(measurable, depth, np.nan), sigma_px=np.where(measurable, sigma, np.nan),
                   source=np.where(measurable, "shadow", "").astype(object))
 

@@ -29,7 +29,9 @@ class ShadowLengthConfig:
     surround_samples: samples on the reference ring (24).
     samples_per_diameter: samples along the line across one diameter (80).
     start_window: the run must start within this distance inside (and up to half of it outside)
-        the sun-side rim, crater radii (0.3), allowing for diameter and centre errors.
+        the sun-side rim, crater radii (0.45; allows for diameter and centre errors and for rounded crests,
+        whose dark run starts below the crest: on sim tuning seeds 10-15, 0.3 -> 0.45 measured 7 % more
+        craters at the same median depth error).
     far_rim_limit: runs reaching this far past the centre (crater radii) touch the far rim and are
         rejected (0.9).
     min_length_px / min_diameter_px: smallest run and crater measured (1.5 / 8).
@@ -41,7 +43,7 @@ class ShadowLengthConfig:
     surround_radius: float = 1.4
     surround_samples: int = 24
     samples_per_diameter: int = 80
-    start_window: float = 0.3
+    start_window: float = 0.45
     far_rim_limit: float = 0.9
     min_length_px: float = 1.5
     min_diameter_px: float = 8.0

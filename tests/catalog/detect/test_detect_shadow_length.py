@@ -3,10 +3,11 @@ from __future__ import annotations
 
 import time
 
+import cv2
 import numpy as np
 import pytest
 
-from catalog.detect.measure import shadow_depths
+from catalog.detect.measure import MeasureConfig, shadow_depths
 from catalog.detect.shading import sun_direction_px
 from catalog.detect.shadow_length import measure_shadow_lengths
 
@@ -64,15 +65,55 @@ def test_empty_and_bad_input():
 
 
 def test_paraboloid_depth_round_trip():
-    """Lengths from a rendered shadow give back the bowl depth through measure.shadow_depths."""
+    """Lengths from a drawn cast shadow give back the bowl depth through measure.shadow_depths."""
     diameter, depth, incidence = 60.0, 12.0, 60.0
     tan_e = np.tan(np.radians(90.0 - incidence))
-    length = diameter - tan_e * diameter ** 2 / (4.0 * depth)  # inverse of shadow_depths' formula
+    length = diameter - tan_e * diameter ** 2 / (4.0 * depth)  # inverse of the cast-shadow formula
     circles = np.array([[150.0, 150.0, diameter]])
     measured = measure_shadow_lengths(_scene(circles, np.array([length]), 135.0), circles, 135.0)
-    found = shadow_depths(circles[:, 2], measured, incidence)
+    found = shadow_depths(circles[:, 2], measured, incidence, config=MeasureConfig(shadow_dimmed_walls=False))
     assert abs(found.depth_px[0] - depth) / depth < 0.1
-    assert 0.0 < found.sigma_px[0] < 0.3 * depth  # the 25 % paraboloid model error dominates
+    assert 0.0 < found.sigma_px[0] < 0.3 * depth  # the paraboloid model error dominates
+
+
+def _rendered_paraboloid(diameter: float, depth: float, azimuth: float, incidence: float, size: int = 200
+                         ) -> np.ndarray:
+    """Lommel-Seeliger nadir image (no fill light, no noise) of a rimless paraboloid at the centre, with cast
+    shadows marched towards the sun."""
+    rows, cols = np.mgrid[0:size, 0:size].astype(np.float32)
+    rho2 = ((cols - size / 2) ** 2 + (rows - size / 2) ** 2) / (diameter / 2) ** 2
+    height = np.where(rho2 < 1.0, depth * (rho2 - 1.0), 0.0).astype(np.float32)
+    grad_row, grad_col = np.gradient(height)
+    s = sun_direction_px(azimuth)
+    sun = np.array([np.sin(np.radians(incidence)) * s[0], np.sin(np.radians(incidence)) * s[1],
+                    np.cos(np.radians(incidence))])
+    norm = np.sqrt(grad_col ** 2 + grad_row ** 2 + 1.0)
+    mu0 = np.clip((-grad_col * sun[0] - grad_row * sun[1] + sun[2]) / norm, 0.0, None)
+    image = mu0 / (mu0 + 1.0 / norm)
+    lit = np.ones_like(image, dtype=bool)
+    tan_e = np.tan(np.radians(90.0 - incidence))
+    for t in np.arange(0.5, diameter, 0.5):
+        ahead = cv2.remap(height, cols + np.float32(t * s[0]), rows + np.float32(t * s[1]), cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_REPLICATE)
+        lit &= ahead <= height + t * tan_e
+    return np.where(lit, image, 0.0).astype(np.float32)
+
+
+@pytest.mark.parametrize("incidence, d_ratio, cast_only_min", [(60.0, 0.1, 1.3), (60.0, 0.17, 1.05),
+                                                               (80.0, 0.12, None)])
+def test_rendered_paraboloid_depth(incidence, d_ratio, cast_only_min):
+    """On a rendered bowl the dark run is the cast shadow plus the too-dim lit wall: the dimmed-wall model gives
+    back the depth; the cast-shadow formula alone reads short runs far too deep (at 60 deg incidence a bowl of
+    d/D 0.1 casts no shadow at all, yet its sun-side wall reads dark)."""
+    diameter, azimuth = 60.0, 135.0
+    circles = np.array([[100.0, 100.0, diameter]])
+    image = _rendered_paraboloid(diameter, d_ratio * diameter, azimuth, incidence)
+    length = measure_shadow_lengths(image, circles, azimuth)
+    found = shadow_depths(circles[:, 2], length, incidence).depth_px[0]
+    assert found == pytest.approx(d_ratio * diameter, rel=0.08)
+    cast_only = shadow_depths(circles[:, 2], length, incidence, config=MeasureConfig(shadow_dimmed_walls=False))
+    if cast_only_min is not None:
+        assert cast_only.depth_px[0] > cast_only_min * d_ratio * diameter
 
 
 def test_fast_for_a_thousand_craters():

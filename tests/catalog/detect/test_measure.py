@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from catalog.detect.depth_fit import DepthFitConfig
-from catalog.detect.measure import Depths, MeasureConfig, combine_depths, dtm_depths, shadow_depths
+from catalog.detect.measure import (Depths, MeasureConfig, combine_depths, dim_wall_tilt_deg, dtm_depths,
+                                    shadow_depths)
 
 
 def _bowl(shape, col, row, diameter, depth):
@@ -37,6 +38,29 @@ def test_shadow_sigma_includes_the_model_error():
     assert with_model.depth_px[0] == pytest.approx(depth)
     assert with_model.sigma_px[0] == pytest.approx(np.hypot(plain.sigma_px[0], 0.2 * depth))
     assert list(with_model.source) == ["shadow"]
+
+
+def test_dim_wall_tilt_is_where_lommel_seeliger_reaches_the_dark_fraction():
+    tilts = [dim_wall_tilt_deg(incidence, 0.5) for incidence in (55.0, 70.0, 85.0)]
+    assert tilts[0] > tilts[1] > tilts[2] > 0.0  # lower sun: a slighter tilt already reads dark
+    for incidence, tilt in zip((55.0, 70.0, 85.0), tilts):
+        i, t = np.radians(incidence), np.radians(tilt)
+        ratio = (np.cos(i + t) / (np.cos(i + t) + np.cos(t))) / (np.cos(i) / (np.cos(i) + 1.0))
+        assert ratio == pytest.approx(0.5, abs=2e-3)
+
+
+def test_short_dark_runs_read_as_dim_walls():
+    """A short run at moderate incidence is the dim upper wall of a shallow bowl: L = D/2 - tan(dim) D^2 / (8 d);
+    runs past the centre are cast shadows, read as before."""
+    diameter, incidence, depth = np.array([40.0]), 60.0, 4.0
+    tan_dim = np.tan(np.radians(dim_wall_tilt_deg(incidence, MeasureConfig().shadow_length.dark_fraction)))
+    short = diameter / 2.0 - tan_dim * diameter ** 2 / (8.0 * depth)
+    assert shadow_depths(diameter, short, incidence).depth_px[0] == pytest.approx(depth, rel=1e-6)
+    cast_only = shadow_depths(diameter, short, incidence, config=MeasureConfig(shadow_dimmed_walls=False))
+    assert cast_only.depth_px[0] > 1.5 * depth
+    long = np.array([30.0])
+    cast = np.tan(np.radians(30.0)) * 40.0 ** 2 / (4.0 * 10.0)
+    assert shadow_depths(diameter, long, incidence).depth_px[0] == pytest.approx(cast)
 
 
 def test_combine_depths_inverse_variance():
