@@ -40,6 +40,7 @@ class CloudDetectorConfig:
         plausible fit of the two starts is kept.
     nms_factor: of two detections whose centres are closer than nms_factor * the larger radius, the weaker goes
         (1.0: no find inside a stronger one's rim; partial fits on a big crater's wall were false alarms).
+        Prior-guided fits compare with the smaller radius instead (catalog craters nest; ``guided_fits``).
     blind_min_depth_ratio: blind-search finds need at least this depth / D (most lidar false alarms are shallow
         fits, d/D 0.06-0.08, to undulations between rings).
     far_start_m / far_min_depth_ratio: blind-search finds whose centre lies farther than far_start_m from the
@@ -113,12 +114,16 @@ def fits_to_detections(fits: list[RimFit], config: CloudDetectorConfig,
         for f, cid in zip(fits, ids)])
 
 
-def suppress_overlaps(fits: list[RimFit], factor: float, keep: list[RimFit] | None = None) -> list[RimFit]:
-    """Non-maximum suppression by score; fits overlapping any of ``keep`` (already accepted) are dropped too."""
+def suppress_overlaps(fits: list[RimFit], factor: float, keep: list[RimFit] | None = None,
+                      nested: bool = False) -> list[RimFit]:
+    """Non-maximum suppression by score: a fit goes when its centre lies within ``factor`` x the larger radius of
+    a stronger (or already accepted, ``keep``) fit's centre; with ``nested``, within ``factor`` x the smaller
+    radius, so a crater inside a larger one's rim survives and only near-concentric duplicates go."""
+    pick = min if nested else max
     accepted = list(keep or [])
     n_keep = len(accepted)
     for f in sorted(fits, key=lambda f: -f.score):
-        if all(np.hypot(f.cx - a.cx, f.cy - a.cy) > factor * max(f.radius, a.radius) for a in accepted):
+        if all(np.hypot(f.cx - a.cx, f.cy - a.cy) > factor * pick(f.radius, a.radius) for a in accepted):
             accepted.append(f)
     return accepted[n_keep:]
 

@@ -23,6 +23,9 @@ class DepressionConfig:
         (the local ground model already removes the regional trend, and sparse lidar rings give a poor surround).
     min_support: minimum Gaussian-weighted number of points in the window.
     max_candidates: at most this many candidates are returned, the strongest first.
+    rank_radius_power: candidates are ranked by contrast x (start radius / 1 m)^rank_radius_power; above 0 this
+        normalises for scale, so the wide, moderately deep blob of a 5-10 m crater is not crowded out of the
+        ``max_candidates`` by the pits of 1-3 m craters and roughness, whose small-window contrast is higher.
     """
 
     cell_m: float = 0.5
@@ -32,6 +35,7 @@ class DepressionConfig:
     surround_weight: float = 0.5
     min_support: float = 6.0
     max_candidates: int = 12
+    rank_radius_power: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -83,7 +87,7 @@ def find_depressions(x: np.ndarray, y: np.ndarray, dz: np.ndarray,
             dn = d / max(float(np.linalg.norm(d)), 1e-9)
             found.append(Candidate(cx=float(cx), cy=float(cy), radius=config.radius_per_scale * s,
                                    contrast=float(contrast[i, j]), view_dir=(float(dn[0]), float(dn[1]))))
-    found.sort(key=lambda k: -k.contrast)
+    found.sort(key=lambda k: -k.contrast * k.radius ** config.rank_radius_power)
     kept: list[Candidate] = []
     for k in found:
         if all(np.hypot(k.cx - q.cx, k.cy - q.cy) > 0.7 * max(k.radius, q.radius) for q in kept):

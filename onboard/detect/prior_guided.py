@@ -94,7 +94,10 @@ def _compatible(fit: RimFit, prior: CatalogPrior, i: int, px: float, py: float, 
 
 def guided_fits(cloud: PreparedCloud, prior: CatalogPrior, fov: FieldOfView, config: CloudDetectorConfig,
                 guide: PriorGuidedConfig = PriorGuidedConfig()) -> tuple[list[RimFit], list[int]]:
-    """Fits of the predicted catalog craters that the cloud confirms, and their catalog ids."""
+    """Fits of the predicted catalog craters that the cloud confirms, and their catalog ids.
+
+    Overlapping fits are suppressed with the nested rule (``suppress_overlaps(nested=True)``): catalog craters
+    nest, and a 5 m crater on a 15 m crater's wall is a crater of its own, not a partial fit of its neighbour."""
     if len(cloud.x) == 0 or len(prior.cmap) == 0:
         return [], []
     idx, xy = predict_visible(prior, fov, config.min_diameter_m)
@@ -112,7 +115,7 @@ def guided_fits(cloud: PreparedCloud, prior: CatalogPrior, fov: FieldOfView, con
                 and _compatible(fit, prior, i, px, py, guide)):
             fits.append(fit)
             ids.append(int(prior.cmap.ids[i]))
-    kept = suppress_overlaps(fits, config.nms_factor)
+    kept = suppress_overlaps(fits, config.nms_factor, nested=True)
     return kept, [ids[fits.index(f)] for f in kept]
 
 

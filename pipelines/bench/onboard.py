@@ -307,12 +307,25 @@ def format_tables(result: dict[str, Any], config: KppConfig) -> str:
     return "\n".join(lines)
 
 
+def _floats(text: str) -> tuple[float, ...]:
+    """Parse a comma list of numbers (a CLI argument)."""
+    try:
+        return tuple(float(v) for v in text.split(",") if v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a comma list of numbers, got {text!r}") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the KPP sweep (and the stereo failure cases), print the tables, write the JSON."""
     parser = argparse.ArgumentParser(prog="python -m pipelines.bench.onboard", description=__doc__.splitlines()[0])
     parser.add_argument("--sensors", default="lidar,stereo", help="comma list of lidar,stereo")
     parser.add_argument("--quick", action="store_true", help="one seed and two approach azimuths per sensor")
     parser.add_argument("--tune", action="store_true", help="run the tuning seeds instead of the held-out report seeds")
+    parser.add_argument("--diameters", type=_floats, default=None,
+                        help="comma list of crater diameters (m) to run, e.g. 5,10 (default: all)")
+    parser.add_argument("--ranges", type=_floats, default=None,
+                        help="comma list of near-rim ranges (m) to run, e.g. 5,10,15 (default: all)")
+    parser.add_argument("--no-failure-cases", action="store_true", help="skip the stereo failure cases")
     parser.add_argument("--out", type=Path, default=OUT_JSON)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -326,9 +339,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         config = dataclasses.replace(config, approach_deg=(0.0, 180.0),
                                      seeds={k: v[:1] for k, v in config.seeds.items()})
+    if args.diameters:
+        config = dataclasses.replace(config, diameters_m=args.diameters)
+    if args.ranges:
+        config = dataclasses.replace(config, near_rim_ranges_m=args.ranges)
     t0 = time.perf_counter()
     result: dict[str, Any] = {"config": dataclasses.asdict(config), "kpp": run_kpp(sensors, config)}
-    if "stereo" in sensors:
+    if "stereo" in sensors and not args.no_failure_cases:
         result["stereo_failure_cases"] = run_stereo_failure_cases(config)
     result["wall_s"] = time.perf_counter() - t0
     print(format_tables(result, config))

@@ -124,3 +124,23 @@ def test_kpp_visibility_rule_counts_returns_inside_the_bowl():
     centre = map_to_rover(pose, np.array([[0.0, 0.0]]))[0]
     outside = np.hypot(pts[:, 0] - centre[0], pts[:, 1] - centre[1]) > 5.0
     assert bowl_returns(pts[outside], terrain, pose, config) == 0
+
+
+def test_scale_normalised_ranking_keeps_a_wide_bowl_among_many_small_pits():
+    """Ten sharp 1 m pits outrank a wide, shallower 8 m bowl by contrast alone; ranked by contrast x sqrt(radius)
+    (the lidar setting) the bowl is kept within the candidate cap."""
+    from onboard.detect.depression import DepressionConfig, find_depressions
+
+    g = np.arange(-20.0, 20.0, 0.25)
+    x, y = (a.ravel() for a in np.meshgrid(g, g))
+    dz = -0.3 * np.clip(1.0 - ((x - 5.0) ** 2 + (y - 8.0) ** 2) / 4.0 ** 2, 0.0, None)
+    for px in range(-15, 15, 6):
+        for py in (-15.0, -8.0):
+            dz -= 1.2 * np.exp(-((x - px) ** 2 + (y - py) ** 2) / (2 * 0.4 ** 2))
+
+    def finds_bowl(power: float) -> bool:
+        cands = find_depressions(x, y, dz, DepressionConfig(max_candidates=6, rank_radius_power=power))
+        return any(np.hypot(c.cx - 5.0, c.cy - 8.0) < 1.0 for c in cands)
+
+    assert not finds_bowl(0.0)
+    assert finds_bowl(LidarDetectorConfig().cloud.depression.rank_radius_power)

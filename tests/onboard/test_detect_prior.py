@@ -48,3 +48,30 @@ def test_visibility_prediction_respects_field_of_view():
     assert sorted(cmap.ids[idx_all].tolist()) == [500, 501, 502]
     assert cmap.ids[idx_front].tolist() == [500]
     assert np.allclose(xy[0], CRATERS_ROVER[0][:2])
+
+
+def test_catalog_crater_on_a_larger_craters_wall_is_fitted_too():
+    """A 5 m catalog crater inside a 14 m one's rim is reported beside it (nested suppression for guided fits);
+    the plain rule, no centre inside a stronger find's rim, dropped it."""
+    craters = [(12.0, 0.0, 14.0, 2.6), (6.0, 3.0, 5.0, 1.0)]
+    scan = lidar_scan(craters, seed=7)
+    pose = Pose(0.0, 0.0, 0.0)
+    cmap = CraterMap(np.array([c[0] for c in craters]), np.array([c[1] for c in craters]),
+                     np.array([c[2] for c in craters]), ids=np.array([1, 2]))
+    dets = detect_lidar(scan, prior=CatalogPrior(cmap, pose, position_sigma_m=0.5))
+    assert sorted(dets.catalog_id.tolist()) == [1, 2]
+    i = int(np.flatnonzero(dets.catalog_id == 2)[0])
+    assert np.hypot(dets.x_forward_m[i] - 6.0, dets.y_left_m[i] - 3.0) < 1.0
+    assert abs(dets.diameter_m[i] - 5.0) < 1.5
+
+
+def test_nested_suppression_keeps_inner_craters_and_drops_duplicates():
+    from onboard.detect.cloud import suppress_overlaps
+    from onboard.detect.rim_fit import RimFit
+
+    def fit(cx: float, radius: float, score: float) -> RimFit:
+        return RimFit(cx=cx, cy=0.0, radius=radius, depth=0.3 * radius, z0=0.0, score=score, sigma_xy=0.3,
+                      sigma_radius=0.3, n_inside=20, n_points=200, at_bound=False)
+    big, inner, duplicate = fit(0.0, 7.0, 900.0), fit(5.0, 2.5, 300.0), fit(0.5, 6.5, 500.0)
+    assert suppress_overlaps([big, inner, duplicate], 1.0) == [big]
+    assert suppress_overlaps([big, inner, duplicate], 1.0, nested=True) == [big, inner]
