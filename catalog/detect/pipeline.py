@@ -47,8 +47,9 @@ class DetectConfig:
         the scale space scored by a small learned polar-profile network (see ``catalog.detect.global_dem``;
         trained on LDEM_4 0-90 E vs Head 2010, 90-180 E held out).
     cnn_weights: CNN weights file; None = ``catalog.detect.cnn.DEFAULT_WEIGHTS``.
-    cnn_flip_tta: accuracy-vs-speed switch of the CNN: average over the four image flips (True; on
-        the NAC validation tiles +2.5 F1 points for ~2x the CNN time, see docs/benchmarks/detect.md).
+    cnn_flip_tta: accuracy-vs-speed switch of the CNN: test-time augmentation over symmetries of the image
+        (flips and transposes, ``InferenceConfig.tta_*`` of the weights) (True; on the NAC validation tiles fused
+        F1 0.800 against 0.771 without, for ~6x the CNN time, see docs/benchmarks/detect_cnn.md).
     cnn_threads: torch threads of the CNN (1: on this kind of machine a second torch thread mostly idles, and
         the CNN runs beside the classical detectors instead, see ``cnn_beside_classical``).
     cnn_beside_classical: run the CNN in a second thread while the classical detectors run (True); torch,

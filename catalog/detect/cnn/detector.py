@@ -10,12 +10,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch
-from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from catalog.detect.cnn.calibration import Calibration
+from catalog.detect.cnn.inference_net import InferenceNet
 from catalog.detect.cnn.model import CraterNet, ModelConfig
 from catalog.detect.cnn.postprocess import circle_nms, decode_peaks
 from catalog.detect.cnn.preprocess import downsample, level_to_input_px, normalize
+from catalog.detect.cnn.tta import SYMMETRY_SETS, Symmetry
 
 log = logging.getLogger(__name__)
 
@@ -36,8 +37,14 @@ class InferenceConfig:
     min_score: raw heatmap probability below which peaks are dropped before calibration (0.03).
     min_confidence: calibrated confidence below which detections are dropped (0.5).
     nms_iou: circle-IoU above which the lower-confidence detection is suppressed (0.4).
-    flip_tta: average the network output over the four horizontal/vertical flips of the input (True;
-        +2-3 F1 points on the NAC validation tiles for 4x the network time).
+    flip_tta: test-time augmentation: average the network output over symmetries of the input (flips,
+        transposes; ``tta.SYMMETRY_SETS``): ``tta_symmetries`` of them on the finest ``tta_levels`` pyramid
+        levels, ``tta_coarse_symmetries`` on the others (True).
+    tta_levels: finest levels that get ``tta_symmetries`` (1: level 0, where the small craters are).
+    tta_symmetries: 1, 2, 4 or 8 (4 = the row/column flips, 8 = with transposes) (8). NAC validation tiles,
+        CNN alone, on level 0: F1 0.800 with 8, 0.795 with 4, 0.774 without.
+    tta_coarse_symmetries: the same for the coarser levels (4: cheap there, and it keeps the sim scores and
+        the sizes of large craters of the 4-flip default; 8 there moved a 40 px bowl's size from 53 to 55 px).
     bfloat16: run the convolutions in bfloat16 (autocast) when the CPU computes it natively
         (AVX512-BF16 / AMX; float32 otherwise) (True; ~2x faster, scores change by < 0.01).
     tile_px, margin_px: tiled inference on each level: core tile side and context margin (>= half
@@ -52,20 +59,23 @@ class InferenceConfig:
     min_confidence: float = 0.5
     nms_iou: float = 0.4
     flip_tta: bool = True
+    tta_levels: int = 1
+    tta_symmetries: int = 8
+    tta_coarse_symmetries: int = 4
     bfloat16: bool = True
     tile_px: int = 1024
     margin_px: int = 96
 
+    def __post_init__(self) -> None:
+        for name in ("tta_symmetries", "tta_coarse_symmetries"):
+            if getattr(self, name) not in SYMMETRY_SETS:
+                raise ValueError(f"{name}: must be one of {sorted(SYMMETRY_SETS)}, got {getattr(self, name)}")
 
-def _fuse_batchnorm(module: torch.nn.Module) -> None:
-    """Fold every ``Conv2d`` -> ``BatchNorm2d`` pair of Sequential children into the convolution."""
-    for child in module.children():
-        if isinstance(child, torch.nn.Sequential):
-            for i in range(len(child) - 1):
-                if isinstance(child[i], torch.nn.Conv2d) and isinstance(child[i + 1], torch.nn.BatchNorm2d):
-                    child[i] = fuse_conv_bn_eval(child[i], child[i + 1])
-                    child[i + 1] = torch.nn.Identity()
-        _fuse_batchnorm(child)
+    def level_symmetries(self, level: int) -> tuple[Symmetry, ...]:
+        """Symmetries whose outputs are averaged on pyramid ``level`` (0 = finest)."""
+        if not self.flip_tta:
+            return SYMMETRY_SETS[1]
+        return SYMMETRY_SETS[self.tta_symmetries if level < self.tta_levels else self.tta_coarse_symmetries]
 
 
 @functools.cache
@@ -110,32 +120,28 @@ class CnnDetector:
         self.calibration = Calibration(**bundle.get("calibration", {}))
         net = CraterNet(self.model_config)
         net.load_state_dict(state)
-        net.eval()
-        _fuse_batchnorm(net)
-        self.net = net.to(self.device, memory_format=torch.channels_last)
+        self.net = InferenceNet(net.eval()).to(self.device)
 
     def _run_net(self, batch: torch.Tensor) -> torch.Tensor:
         """Network output (float32, on the CPU) for a (N, 1, H, W) batch, in bfloat16 when configured."""
         use_bf16 = self.config.bfloat16 and self.device.type == "cpu" and native_bfloat16()
         with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=use_bf16):
-            return self.net(batch.to(self.device, memory_format=torch.channels_last)).float().cpu()
+            return self.net(batch.to(self.device)).float().cpu()
 
     @torch.inference_mode()
-    def _forward(self, image: np.ndarray) -> torch.Tensor:
-        """Network output (4, G, G) for one padded crop, flip-averaged when ``flip_tta``."""
-        x = torch.from_numpy(_pad_to(image, _ALIGN))[None, None]
-        if not self.config.flip_tta:
-            return self._run_net(x)[0]
-        flips = [(), (-1,), (-2,), (-2, -1)]
-        out = self._run_net(torch.cat([x.flip(f) if f else x for f in flips]))
-        sign = torch.ones(len(flips), 4, 1, 1)
-        for i, f in enumerate(flips):
-            out[i] = out[i].flip(f) if f else out[i]
-            sign[i, 2] = -1.0 if -1 in f else 1.0  # a column flip reverses the column offset
-            sign[i, 3] = -1.0 if -2 in f else 1.0
-        return (out * sign).mean(0)
+    def _forward(self, image: np.ndarray, symmetries: tuple[Symmetry, ...]) -> torch.Tensor:
+        """Network output (4, G, G) for one padded crop, averaged over ``symmetries``.
 
-    def _detect_level(self, level: np.ndarray) -> np.ndarray:
+        One network call per symmetry: on this CPU a batch of four crops costs more per pixel than four
+        single crops (its activations overflow the cache)."""
+        x = torch.from_numpy(_pad_to(image, _ALIGN))[None, None]
+        total = None
+        for sym in symmetries:
+            out = sym.undo(self._run_net(sym.apply(x))[0])
+            total = out if total is None else total.add_(out)
+        return total / len(symmetries)
+
+    def _detect_level(self, level: np.ndarray, symmetries: tuple[Symmetry, ...]) -> np.ndarray:
         """Raw circles (k, 4) on one normalised pyramid level, tiled so memory stays bounded."""
         cfg, stride = self.config, self.model_config.stride
         h, w = level.shape
@@ -144,7 +150,7 @@ class CnnDetector:
             for x0 in range(0, w, cfg.tile_px):
                 ya, xa = max(0, y0 - cfg.margin_px), max(0, x0 - cfg.margin_px)
                 yb, xb = min(h, y0 + cfg.tile_px + cfg.margin_px), min(w, x0 + cfg.tile_px + cfg.margin_px)
-                peaks = decode_peaks(self._forward(level[ya:yb, xa:xb]), stride, cfg.min_score)
+                peaks = decode_peaks(self._forward(level[ya:yb, xa:xb], symmetries), stride, cfg.min_score)
                 peaks[:, 0] += xa
                 peaks[:, 1] += ya
                 core = ((peaks[:, 0] >= x0 - 0.5) & (peaks[:, 0] < x0 + cfg.tile_px - 0.5)
@@ -181,7 +187,7 @@ class CnnDetector:
                 level = downsample(level[: h // 2 * 2, : w // 2 * 2], 2)
                 if min(level.shape) < _ALIGN:
                     break
-            peaks = self._detect_level(normalize(level))
+            peaks = self._detect_level(normalize(level), cfg.level_symmetries(k))
             d_min = cfg.min_diameter_px / factor if k == 0 else cfg.coarse_d_min_px
             peaks = peaks[(peaks[:, 2] >= d_min) & (peaks[:, 2] <= cfg.level_d_max_px)]
             peaks[:, :2] = level_to_input_px(peaks[:, :2], factor)
