@@ -146,8 +146,9 @@ class ParticleFilter(GlobalSearchHandoff):
             return
         log_l = np.zeros(self.n)
         explained: list[np.ndarray] = []    # per group (n, k_g): detection matched a catalog crater, per particle
+        box = self.particles[:, :2].min(axis=0), self.particles[:, :2].max(axis=0)
         for group in sigma_groups(det[:, 3], self.config.sigma_group_ratio):
-            found = self._field_for(det[group])
+            found = self._field_for(det[group], *box)
             if found is None:  # the cloud spread beyond what the particles can sample: search globally again
                 self._start(*self._moments(self._weights()))
                 self._update(det)
@@ -164,16 +165,18 @@ class ParticleFilter(GlobalSearchHandoff):
         if self._neff() < self.config.resample_neff * self.n:
             self._resample()
 
-    def _field_for(self, det: np.ndarray) -> tuple[LikelihoodField, float] | None:
+    def _field_for(self, det: np.ndarray, p_lo: np.ndarray, p_hi: np.ndarray
+                   ) -> tuple[LikelihoodField, float] | None:
         """The lookup table for detections of one sigma group and its likelihood exponent; a table is reused
-        while it covers the particles' sensing reach at a kernel sigma within 15 %, else rebuilt.
+        while it covers the particles' sensing reach (particle box ``p_lo``-``p_hi``, m, map frame) at a kernel
+        sigma within 15 %, else rebuilt.
 
         None when, at a rebuild, the particle cloud has grown too wide for the particles to cover it.
         """
         meas = self.config.measurement
         sig_det = np.nanmedian(det[:, 3]) if np.isfinite(det[:, 3]).any() else meas.position_sigma_m
         reach = float(np.hypot(det[:, 0], det[:, 1]).max())
-        lo, hi = self.particles[:, :2].min(axis=0) - reach, self.particles[:, :2].max(axis=0) + reach
+        lo, hi = p_lo - reach, p_hi + reach
         sigma, alpha = self._error_model(sig_det, lo, hi)
         for i, fld in enumerate(self._fields):
             if fld.contains(lo[0], lo[1], hi[0], hi[1]) and abs(fld.sigma_m / sigma - 1.0) <= 0.15:

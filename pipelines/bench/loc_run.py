@@ -8,9 +8,9 @@ import numpy as np
 
 from onboard import ParametricLocalizer, ParticleFilter, Pose
 from onboard.crb import PosteriorCRB
+from onboard.geometry import compose, wrap_angle
 from onboard.parametric import ParametricConfig
 from onboard.particle_filter import PFConfig
-from onboard.geometry import compose, wrap_angle
 from pipelines.bench.loc_world import WorldConfig, detect, make_traverse, make_world, odometry
 
 ESTIMATORS = ("pf", "gm")

@@ -7,6 +7,14 @@ from pipelines.bench import onboard_traverses
 from pipelines.bench.onboard_traverses import DRIVES, main
 
 
+def _fake_built_site(root, name):
+    """The marker files ``check_built`` looks for, as if ``make map SITE=name`` had run under ``root``."""
+    (root / name / "site").mkdir(parents=True)
+    (root / name / "site" / "site.json").write_text("{}")
+    (root / name / "catalog").mkdir()
+    (root / name / "catalog" / "manifest.json").write_text("{}")
+
+
 def test_drives_match_the_paper_geometry():
     assert (DRIVES["rumker"].steps, DRIVES["rumker"].step_m) == (50, 1.0)
     assert (DRIVES["apollo"].steps, DRIVES["apollo"].step_m) == (20, 1.0)
@@ -23,10 +31,7 @@ def test_bad_drive_name_and_missing_site_exit_2(tmp_path, capsys):
 
 
 def test_drive_on_an_unbuilt_site_is_skipped_when_others_can_run(tmp_path, monkeypatch):
-    (tmp_path / "demo" / "site").mkdir(parents=True)
-    (tmp_path / "demo" / "site" / "site.json").write_text("{}")
-    (tmp_path / "demo" / "catalog").mkdir()
-    (tmp_path / "demo" / "catalog" / "manifest.json").write_text("{}")
+    _fake_built_site(tmp_path, "demo")
     ran = []
     monkeypatch.setattr(onboard_traverses, "run_traverse", lambda site, config, root, out_dir: ran.append(site) or {})
     out = onboard_traverses.run_drives(None, ["apollo", "multi_tile"], tmp_path)
@@ -36,10 +41,7 @@ def test_drive_on_an_unbuilt_site_is_skipped_when_others_can_run(tmp_path, monke
 
 
 def test_repeats_use_new_seeds_and_pool_per_sensor_and_localizer(tmp_path, monkeypatch):
-    (tmp_path / "demo" / "site").mkdir(parents=True)
-    (tmp_path / "demo" / "site" / "site.json").write_text("{}")
-    (tmp_path / "demo" / "catalog").mkdir()
-    (tmp_path / "demo" / "catalog" / "manifest.json").write_text("{}")
+    _fake_built_site(tmp_path, "demo")
     seeds = []
 
     def fake(site, config, root, out_dir):
