@@ -30,7 +30,14 @@ class Estimate:
     @property
     def position_std_m(self) -> float:
         """Square root of the largest eigenvalue of the position covariance, metres."""
-        return float(np.sqrt(np.linalg.eigvalsh(self.cov[:2, :2])[-1]))
+        return position_std_m(self.cov)
+
+
+def position_std_m(cov: np.ndarray) -> float:
+    """Largest 1-sigma position standard deviation (m) of a pose covariance (top-left 2x2 block in m^2), in closed
+    form (a 2x2 eigenvalue: cheaper than a LAPACK call in the per-update paths)."""
+    a, b, d = float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1])
+    return float(np.sqrt(max(0.5 * (a + d) + np.hypot(0.5 * (a - d), b), 0.0)))
 
 
 def check_detections(detections: np.ndarray, name: str = "detections") -> np.ndarray:

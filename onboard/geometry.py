@@ -30,7 +30,8 @@ class Pose:
 
 def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
     """Wrap angles (radians) to [-pi, pi)."""
-    w = (np.asarray(a, dtype=np.float64) + np.pi) % (2.0 * np.pi) - np.pi
+    a = np.asarray(a, dtype=np.float64)
+    w = a - (2.0 * np.pi) * np.floor((a + np.pi) * (0.5 / np.pi))   # floor is vectorised, float modulo is not
     return float(w) if w.ndim == 0 else w
 
 

@@ -8,13 +8,14 @@ crater" and clutter (false detections, craters missing from the catalog):
 where s^2 = sigma_detection^2 + sigma_catalog^2 and P(bin | D_j) is the probability that a crater of diameter D_j
 is detected with a diameter inside the log-spaced bin of d. ``log L`` is tabulated at cell centres for every
 diameter bin (the Gaussian sum is separable: one small matrix product per bin), so scoring a detection for a
-particle is one array gather whose cost does not depend on the number of catalog craters; the table covers only
-the window around the particles (craters fetched through the map's KD-tree).
+particle is one array gather (``cv2.remap``) whose cost does not depend on the number of catalog craters; the table
+covers only the window around the particles (craters fetched through the map's KD-tree).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from scipy.special import ndtr
 
@@ -22,6 +23,7 @@ from onboard.crater_map import CraterMap
 
 _MARGIN_SIGMAS = 4.0  # craters this many sigmas outside the window still contribute to it
 _MIN_BIN_PROBABILITY = 1e-3  # below this a crater's term in a diameter bin is < 20 % of the default clutter
+_REMAP_MAX_SIDE = 32767  # cv2.remap: source image sides below SHRT_MAX
 
 
 @dataclass(frozen=True)
@@ -104,7 +106,14 @@ class LikelihoodField:
         table = np.log(np.float32(config.clutter_per_m2) + dens)
         # the outermost ring is pure clutter, so a lookup clipped onto it reads "no crater"
         table[:, 0, :] = table[:, -1, :] = table[:, :, 0] = table[:, :, -1] = self.log_clutter
-        self.table = table.ravel()
+        # the bins tiled into one image (OpenCV's remap wants < 32767 pixels a side): bin b at tile (b // n, b % n)
+        self._tiles_per_row = max(1, min(nb, (_REMAP_MAX_SIDE - 1) // side))
+        n_rows = -(-nb // self._tiles_per_row)
+        image = np.full((n_rows * side, self._tiles_per_row * side), self.log_clutter, dtype=np.float32)
+        for b in range(nb):
+            r, c = divmod(b, self._tiles_per_row)
+            image[r * side:(r + 1) * side, c * side:(c + 1) * side] = table[b]
+        self.image = image
 
     def _bin_probabilities(self, diameter: np.ndarray, config: MeasurementConfig) -> np.ndarray:
         """(m, n_bins) probability that a crater of each ``diameter`` is detected inside each diameter bin."""
@@ -119,26 +128,32 @@ class LikelihoodField:
         hi_x, hi_y = self.x0 + (self.side - 1) * self.res, self.y0 + (self.side - 1) * self.res
         return xmin >= lo_x and ymin >= lo_y and xmax <= hi_x and ymax <= hi_y
 
-    def bin_offsets(self, diameter: np.ndarray) -> np.ndarray:
-        """Flat table offsets (int32) of the diameter bins of detections with ``diameter`` (m)."""
-        return (np.searchsorted(self.edges, diameter) * (self.side * self.side)).astype(np.int32)
+    def bin_origins(self, diameter: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Image (column, row) pixel origins of the diameter bins of detections with ``diameter`` (m)."""
+        row, col = np.divmod(np.searchsorted(self.edges, diameter), self._tiles_per_row)
+        return col * self.side, row * self.side
 
     def log_likelihood(self, x: np.ndarray, y: np.ndarray, heading: np.ndarray, det: np.ndarray) -> np.ndarray:
         """``log L`` (float32, (n, k)) of detections ``det`` (k, >=3: x_fwd, y_left, diameter) seen from n poses.
 
         The poses (``x``, ``y`` in m, ``heading`` in rad, each (n,)) and every detection point must lie inside
-        the window (check with ``contains``); cost: a few float32 operations and one gather per (pose, detection).
+        the window (check with ``contains``). The table coordinates of all (pose, detection) pairs come from one
+        float32 matrix product, [1, x, y, cos, sin] per pose times the detection geometry, laid out as an OpenCV
+        map, and one nearest-cell ``cv2.remap`` gathers them.
         """
         inv = 1.0 / self.res
-        gx = ((x - self.x0) * inv).astype(np.float32)[:, None]
-        gy = ((y - self.y0) * inv).astype(np.float32)[:, None]
-        c = np.cos(heading).astype(np.float32)[:, None]
-        s = np.sin(heading).astype(np.float32)[:, None]
-        zx = (det[:, 0] * inv).astype(np.float32)
-        zy = (det[:, 1] * inv).astype(np.float32)
-        col = (gx + c * zx - s * zy).astype(np.int32)
-        flat = (gy + c * zy + s * zx).astype(np.int32)
-        flat *= np.int32(self.side)
-        flat += col
-        flat += self.bin_offsets(det[:, 2])
-        return np.take(self.table, flat)
+        poses = np.empty((len(x), 5), dtype=np.float32)
+        poses[:, 0] = 1.0
+        poses[:, 1] = (x - self.x0) * inv - 0.5       # cell centres at integer coordinates
+        poses[:, 2] = (y - self.y0) * inv - 0.5
+        h = heading.astype(np.float32)
+        poses[:, 3] = np.cos(h)
+        poses[:, 4] = np.sin(h)
+        zx, zy = det[:, 0] * inv, det[:, 1] * inv
+        col0, row0 = self.bin_origins(det[:, 2])
+        geom = np.zeros((5, len(det), 2), dtype=np.float32)   # column: x0 + c zx - s zy; row: y0 + s zx + c zy
+        geom[0, :, 0], geom[1, :, 0], geom[3, :, 0], geom[4, :, 0] = col0, 1.0, zx, -zy
+        geom[0, :, 1], geom[2, :, 1], geom[3, :, 1], geom[4, :, 1] = row0, 1.0, zy, zx
+        coords = (poses @ geom.reshape(5, -1)).reshape(len(x), len(det), 2)
+        return cv2.remap(self.image, coords, None, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                         borderValue=self.log_clutter)

@@ -4,20 +4,22 @@ Every crater is a 2-D Gaussian with mean at its centre and sigma = ``shape_scale
 radius / 2), widened by the detection and catalog position errors. With the detections mapped through a pose
 theta, the pose-dependent part of the product approximation of KL(detections || catalog) (Hershey & Olsen 2007)
 is the negative log-overlap  sum_a -log(clutter + sum_b w_ab N(R z_a + t; c_b, S_ab)), where w_ab scores the
-diameter agreement. Adding the Gaussian odometry prior gives a MAP problem solved by a trust-region Newton method
-(scipy) with analytic gradient and Hessian; the inverse Hessian at the optimum is the fused covariance, which
-odometry then propagates to the next step (an iterated-EKF-like recursion). Wide priors go through the same
-global constellation search as the particle filter.
+diameter agreement. Adding the Gaussian odometry prior gives a MAP problem solved with analytic gradient and
+Hessian (guarded Newton steps; scipy's trust-region Newton method where a guard fails);
+the inverse Hessian at the optimum is the fused covariance, which odometry then propagates to the next step (an
+iterated-EKF-like recursion). Only detection-crater pairs that can matter near the prior enter the cost. Wide
+priors go through the same global constellation search as the particle filter.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import minimize
 
 from onboard.crater_map import CraterMap
-from onboard.estimate import Estimate, check_finite, check_prior
+from onboard.estimate import Estimate, check_finite, check_prior, position_std_m
 from onboard.geometry import Pose, wrap_angle
 from onboard.global_loc import GlobalConfig, GlobalFix, GlobalLocalizer
 from onboard.likelihood_field import MeasurementConfig
@@ -34,8 +36,13 @@ class ParametricConfig:
     heading_noise_per_m: odometry heading error per metre driven (rad/m).
     max_local_sigma_m, max_local_sigma_deg: priors wider than this (1-sigma) use the global search.
     lost_std_m: the status is "lost" while the position standard deviation exceeds this (m).
-    max_iter: optimiser iteration limit per update.
+    max_iter: optimiser iteration limit per update (Newton steps, and trust-region iterations of the fallback).
+    step_tol_m, step_tol_rad: Newton iterations stop once a step is below these (m, rad).
     mode_merge_m, mode_merge_deg: two local optima closer than this are one mode.
+    gate_sigmas, gate_nats: a detection-crater pair enters the cost only when somewhere within ``gate_sigmas`` prior
+        standard deviations of the predicted detection position its term exceeds exp(-gate_nats) x the clutter
+        term (see ``ParametricLocalizer._candidates``); the cost then scales with the few plausible pairs, not with
+        every crater in reach.
     coarse_to_fine: when the prior's spread of the predicted detection positions exceeds ``coarse_min_ratio``
         times the median mixture variance, first fit with every Gaussian widened by that spread (the detections'
         marginal over the prior pose), then refine with the true widths from there. This widens the capture range
@@ -53,55 +60,71 @@ class ParametricConfig:
     max_local_sigma_deg: float = 10.0
     lost_std_m: float = 5.0
     max_iter: int = 30
+    step_tol_m: float = 1e-4
+    step_tol_rad: float = 1e-6
     coarse_to_fine: bool = True
     coarse_min_ratio: float = 2.0
     mode_merge_m: float = 0.25
     mode_merge_deg: float = 0.5
+    gate_sigmas: float = 6.0
+    gate_nats: float = 10.0
     measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
     global_search: GlobalConfig = field(default_factory=GlobalConfig)
 
 
+def _median(a: np.ndarray) -> float:
+    """Median of all elements of ``a`` (NaN-free), without ``np.median``'s overhead on small arrays."""
+    v = np.sort(a, axis=None)
+    return float(0.5 * (v[(v.size - 1) // 2] + v[v.size // 2]))
+
+
 class _MixtureCost:
-    """Negative log posterior of the pose and its analytic derivatives for one set of detections."""
+    """Negative log posterior of the pose and its analytic derivatives for one set of detections.
+
+    Every detection a carries its own candidate catalog craters b (padding entries have ``log_w = -inf``).
+    """
 
     def __init__(self, z: np.ndarray, cat_xy: np.ndarray, log_w: np.ndarray, s2: np.ndarray, clutter: float,
                  prior_mean: np.ndarray, prior_info: np.ndarray, data_weight: float = 1.0) -> None:
-        self.z, self.c, self.s2 = z, cat_xy, s2            # (k, 2), (m, 2), (k, m)
-        self.log_w = log_w - np.log(2.0 * np.pi * s2)      # (k, m): log weight and Gaussian normaliser
+        self.zx, self.zy = z[:, 0].copy(), z[:, 1].copy()                  # (k,) rover frame, m
+        self.cx, self.cy = cat_xy[..., 0].copy(), cat_xy[..., 1].copy()    # (k, M) map frame, m
+        self.s2 = s2                                                        # (k, M) m^2
+        self.inv_s2 = 1.0 / s2
+        self.neg_inv_s2 = -self.inv_s2
+        self.log_w = log_w - np.log(2.0 * np.pi * s2)      # (k, M): log weight and Gaussian normaliser
         self.log_clutter = float(np.log(clutter))
         self.mu, self.info, self.alpha = prior_mean, prior_info, data_weight  # alpha: likelihood exponent
         self._key: bytes | None = None
+        self._hess_key: bytes | None = None
 
     def _eval(self, th: np.ndarray) -> None:
-        """Value, gradient and Hessian at pose ``th`` (m, m, rad), cached for repeated calls at the same point."""
-        if self._key == th.tobytes():
+        """Value and gradient at pose ``th`` (m, m, rad), cached for repeated calls at the same point."""
+        key = th.tobytes()
+        if self._key == key:
             return
-        self._key = th.tobytes()
-        c, s = np.cos(th[2]), np.sin(th[2])
-        rz = self.z @ np.array([[c, s], [-s, c]])           # R z  (k, 2)
-        v = rz @ np.array([[0.0, 1.0], [-1.0, 0.0]])        # dR/dphi z = (-(Rz)_y, (Rz)_x)
-        u = rz[:, None, :] + th[:2] - self.c[None, :, :]    # (k, m, 2)
-        e = self.log_w - 0.5 * (u**2).sum(axis=2) / self.s2
+        self._key = key
+        c, s = math.cos(th[2]), math.sin(th[2])
+        rzx, rzy = c * self.zx - s * self.zy, s * self.zx + c * self.zy   # R z (k,); dR/dphi z = (-rzy, rzx)
+        ux = (rzx + th[0])[:, None] - self.cx                              # R z + t - c  (k, M)
+        uy = (rzy + th[1])[:, None] - self.cy
+        e = self.log_w - 0.5 * (ux * ux + uy * uy) * self.inv_s2
         top = np.maximum(e.max(axis=1), self.log_clutter)
         ee = np.exp(e - top[:, None])
-        denom = ee.sum(axis=1) + np.exp(self.log_clutter - top)
-        p = ee / denom[:, None]                              # responsibilities (k, m)
-        self.p_clutter = np.exp(self.log_clutter - top) / denom
+        floor = np.exp(self.log_clutter - top)
+        denom = ee.sum(axis=1) + floor
+        p = ee / denom[:, None]                                            # responsibilities (k, M)
+        self.p_clutter = floor / denom
         dth = th - self.mu
         dth[2] = wrap_angle(dth[2])
         self.f = float(-self.alpha * (top + np.log(denom)).sum() + 0.5 * dth @ self.info @ dth)
-        g = -np.concatenate([u, (u * v[:, None, :]).sum(axis=2, keepdims=True)], axis=2) / self.s2[..., None]
-        gbar = np.einsum("km,kmi->ki", p, g)                 # (k, 3)
-        self.grad = -self.alpha * gbar.sum(axis=0) + self.info @ dth
-        # Hessian of each e_ab: -(1/S) [[1, 0, v_x], [0, 1, v_y], [v_x, v_y, |v|^2 - u . Rz]]
-        hm = np.zeros(g.shape[:2] + (3, 3))
-        hm[..., 0, 0] = hm[..., 1, 1] = 1.0
-        hm[..., 0, 2] = hm[..., 2, 0] = v[:, None, 0]
-        hm[..., 1, 2] = hm[..., 2, 1] = v[:, None, 1]
-        hm[..., 2, 2] = (v**2).sum(axis=1)[:, None] - (u * rz[:, None, :]).sum(axis=2)
-        hm /= -self.s2[..., None, None]
-        outer = np.einsum("km,kmi,kmj->ij", p, g, g) + np.einsum("km,kmij->ij", p, hm)
-        self.hess = -self.alpha * (outer - np.einsum("ki,kj->ij", gbar, gbar)) + self.info
+        g = np.empty((3,) + ux.shape)                      # d e_ab / d theta (3, k, M)
+        np.multiply(ux, self.neg_inv_s2, out=g[0])
+        np.multiply(uy, self.neg_inv_s2, out=g[1])
+        np.multiply(uy * rzx[:, None] - ux * rzy[:, None], self.neg_inv_s2, out=g[2])
+        gp = g * p
+        gbar = gp.sum(axis=2)                                              # (3, k)
+        self.grad = -self.alpha * gbar.sum(axis=1) + self.info @ dth
+        self._parts = (rzx, rzy, ux, uy, p, g, gp, gbar)
 
     def fun(self, th: np.ndarray) -> tuple[float, np.ndarray]:
         """Cost (nats) and its gradient at ``th``."""
@@ -109,8 +132,21 @@ class _MixtureCost:
         return self.f, self.grad
 
     def hessian(self, th: np.ndarray) -> np.ndarray:
-        """3x3 Hessian of the cost at ``th``."""
+        """3x3 Hessian of the cost at ``th`` (computed only when asked: rejected trial steps need none)."""
         self._eval(th)
+        if self._hess_key != self._key:
+            self._hess_key = self._key
+            rzx, rzy, ux, uy, p, g, gp, gbar = self._parts
+            # Hessian of each e_ab: -(1/S) [[1, 0, v_x], [0, 1, v_y], [v_x, v_y, |v|^2 - u . Rz]], v = (-rzy, rzx),
+            # contracted with the responsibilities
+            q = p * self.inv_s2
+            qa = q.sum(axis=1)
+            q_sum = float(qa.sum())
+            qvx, qvy = -float(qa @ rzy), float(qa @ rzx)
+            q22 = float(qa @ (rzx**2 + rzy**2)) - float((q * (ux * rzx[:, None] + uy * rzy[:, None])).sum())
+            curv = np.array([[q_sum, 0.0, qvx], [0.0, q_sum, qvy], [qvx, qvy, q22]])
+            outer = gp.reshape(3, -1) @ g.reshape(3, -1).T
+            self.hess = -self.alpha * (outer - curv - gbar @ gbar.T) + self.info
         return self.hess
 
 
@@ -182,7 +218,7 @@ class ParametricLocalizer(GlobalSearchHandoff):
             return
         spread = self._prior_spread_m2(det)
         starts = [self.mean.copy()]
-        if self.config.coarse_to_fine and spread > self.config.coarse_min_ratio * float(np.median(cost.s2)):
+        if self.config.coarse_to_fine and spread > self.config.coarse_min_ratio * _median(cost.s2):
             starts = [self._solve(self._cost(det, spread), self.mean.copy()), *self._prior_starts()]
         modes = self._distinct([self._laplace(cost, self._solve(cost, x)) for x in starts])
         self.mean, self.cov = _collapse(modes)
@@ -219,21 +255,52 @@ class ParametricLocalizer(GlobalSearchHandoff):
         return kept
 
     def _solve(self, cost: _MixtureCost, start: np.ndarray) -> np.ndarray:
-        """MAP pose of ``cost`` by trust-region Newton from ``start``."""
+        """MAP pose of ``cost`` from ``start``: guarded Newton steps, else scipy's trust-region Newton method.
+
+        The posterior is locally convex around a tracking prior, where plain Newton converges in ~3 steps. scipy's
+        trust-region driver reaches the same point (to 1e-5 m on the benchmark) but spends ~0.8 ms of Python per
+        iteration on a 3-parameter problem, more than the cost evaluations, so it is the fallback: it runs whenever
+        a Newton step meets a Hessian that is not positive definite, fails to lower the cost, or the steps do not
+        settle within ``max_iter``.
+        """
+        x = self._newton(cost, start)
+        if x is not None:
+            return x
         return minimize(cost.fun, start, jac=True, hess=cost.hessian, method="trust-exact",
                         options={"maxiter": self.config.max_iter}).x
+
+    def _newton(self, cost: _MixtureCost, start: np.ndarray) -> np.ndarray | None:
+        """Newton iterations from ``start`` while each lowers the cost at a positive-definite Hessian; the point
+        once a step is below ``step_tol_m`` / ``step_tol_rad``, None when a guard fails first."""
+        cfg = self.config
+        x = start.copy()
+        f, g = cost.fun(x)
+        for _ in range(cfg.max_iter):
+            hess = cost.hessian(x)
+            try:
+                np.linalg.cholesky(hess)
+            except np.linalg.LinAlgError:
+                return None
+            step = np.linalg.solve(hess, g)
+            if np.abs(step[:2]).max() <= cfg.step_tol_m and abs(step[2]) <= cfg.step_tol_rad:
+                return x - step
+            f_new, g_new = cost.fun(x - step)
+            if not f_new <= f:
+                return None
+            x, f, g = x - step, f_new, g_new
+        return None
 
     def _prior_spread_m2(self, det: np.ndarray) -> float:
         """Variance (m^2) of a detection's predicted map position under the prior: position plus the lever arm
         of the heading uncertainty at the detections' median range."""
-        rng = float(np.median(np.hypot(det[:, 0], det[:, 1])))
-        return float(np.linalg.eigvalsh(self.cov[:2, :2])[-1] + rng**2 * self.cov[2, 2])
+        rng = _median(np.hypot(det[:, 0], det[:, 1]))
+        return position_std_m(self.cov) ** 2 + rng**2 * float(self.cov[2, 2])
 
     def _cost(self, det: np.ndarray, widen_m2: float = 0.0) -> _MixtureCost | None:
         """The mixture cost for ``det`` against the catalog craters within reach of the prior, every Gaussian
         widened by ``widen_m2`` (m^2)."""
         cfg, meas = self.config, self.config.measurement
-        sig_pos = float(np.sqrt(np.linalg.eigvalsh(self.cov[:2, :2])[-1]))
+        sig_pos = position_std_m(self.cov)
         reach = float(np.hypot(det[:, 0], det[:, 1]).max())
         r = reach * (1.0 + 3.0 * np.sqrt(self.cov[2, 2])) + 3.0 * sig_pos + 3.0 * meas.position_sigma_m + 20.0
         idx = self.cmap.query_radius(self.mean[0], self.mean[1], r)
@@ -246,14 +313,41 @@ class ParametricLocalizer(GlobalSearchHandoff):
               + self.cmap.sigma[idx][None, :] ** 2 + widen_m2)
         sd = meas.diameter_sigma(d_cat)[None, :]
         log_w = -0.5 * ((det[:, 2, None] - d_cat[None, :]) / sd) ** 2 - np.log(np.sqrt(2.0 * np.pi) * sd)
-        alpha = meas.tempering(float(np.median(sig_det)) ** 2, float(np.median(self.cmap.sigma[idx])) ** 2)
-        return _MixtureCost(det[:, :2], self.cmap.xy[idx], log_w, s2, cfg.clutter, self.mean.copy(),
+        alpha = meas.tempering(_median(sig_det) ** 2, _median(self.cmap.sigma[idx]) ** 2)
+        cat_xy, log_w, s2 = self._candidates(det[:, :2], self.cmap.xy[idx], log_w, s2)
+        return _MixtureCost(det[:, :2], cat_xy, log_w, s2, cfg.clutter, self.mean.copy(),
                             np.linalg.inv(self.cov), alpha)
+
+    def _candidates(self, z: np.ndarray, cat_xy: np.ndarray, log_w: np.ndarray, s2: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per detection, the catalog craters that can matter anywhere within ``gate_sigmas`` of the prior.
+
+        ``z`` (k, 2) detections (rover frame, m), ``cat_xy`` (m, 2) catalog centres (map frame, m), ``log_w`` and
+        ``s2`` (k, m) pair log weights and variances (m^2). A pair is dropped when, even at its closest over the
+        gate (prior position spread plus the heading lever arm of the detection), its mixture term stays below
+        ``exp(-gate_nats)`` times the clutter term that every denominator contains, so the cost and its derivatives
+        change by less than that fraction inside the gate (and only rise outside it). Returns (k, M, 2) centres and
+        (k, M) log weights (-inf pads) and variances, M the most candidates any detection keeps (at least 1).
+        """
+        cfg = self.config
+        c, s = np.cos(self.mean[2]), np.sin(self.mean[2])
+        pred = z @ np.array([[c, s], [-s, c]]) + self.mean[:2]
+        lever2 = (z**2).sum(axis=1) * self.cov[2, 2]
+        allow = cfg.gate_sigmas * np.sqrt(position_std_m(self.cov) ** 2 + lever2)
+        dist = np.hypot(pred[:, 0, None] - cat_xy[None, :, 0], pred[:, 1, None] - cat_xy[None, :, 1])
+        gap = np.maximum(dist - allow[:, None], 0.0)
+        a, b = np.nonzero(log_w - np.log(2.0 * np.pi * s2) - 0.5 * gap**2 / s2 > np.log(cfg.clutter) - cfg.gate_nats)
+        counts = np.bincount(a, minlength=len(z))
+        slot = np.arange(len(a)) - (np.cumsum(counts) - counts)[a]      # rank of each kept pair in its row
+        m = max(int(counts.max()), 1)
+        out_xy, out_w, out_s2 = np.zeros((len(z), m, 2)), np.full((len(z), m), -np.inf), np.ones((len(z), m))
+        out_xy[a, slot], out_w[a, slot], out_s2[a, slot] = cat_xy[b], log_w[a, b], s2[a, b]
+        return out_xy, out_w, out_s2
 
     def estimate(self) -> Estimate:
         """MAP pose, Laplace covariance (m^2, m^2, rad^2) and status ("lost" during global search or wide spread)."""
         if self._global is not None:
             mean, cov = self._global.estimate()
             return Estimate(Pose.from_array(mean), cov, "lost")
-        lost = np.sqrt(np.linalg.eigvalsh(self.cov[:2, :2])[-1]) > self.config.lost_std_m
+        lost = position_std_m(self.cov) > self.config.lost_std_m
         return Estimate(Pose.from_array(self.mean), self.cov.copy(), "lost" if lost else "tracking", self._n_matched)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from onboard.crater_map import CraterMap
-from onboard.estimate import Estimate, check_finite, check_prior
+from onboard.estimate import Estimate, check_finite, check_prior, position_std_m
 from onboard.geometry import Pose, wrap_angle
 from onboard.global_loc import GlobalConfig, GlobalFix, GlobalLocalizer
 from onboard.likelihood_field import LikelihoodField, MeasurementConfig
@@ -118,7 +118,7 @@ class ParticleFilter(GlobalSearchHandoff):
                                            self.config.global_search)
             return
         self._global = None
-        self.particles = mean + self._rng.standard_normal((self.n, 3)) @ np.linalg.cholesky(cov).T
+        self.particles = np.asfortranarray(mean + self._rng.standard_normal((self.n, 3)) @ np.linalg.cholesky(cov).T)
         self.particles[:, 2] = wrap_angle(self.particles[:, 2])
         self.log_w = np.zeros(self.n)
         self._w = None
@@ -145,7 +145,7 @@ class ParticleFilter(GlobalSearchHandoff):
         if not len(det):
             return
         log_l = np.zeros(self.n)
-        explained: list[np.ndarray] = []    # per group (n, k_g): detection matched a catalog crater, per particle
+        scored: list[tuple[np.ndarray, float]] = []   # per group: log L (n, k_g) and the table's clutter level
         box = self.particles[:, :2].min(axis=0), self.particles[:, :2].max(axis=0)
         for group in sigma_groups(det[:, 3], self.config.sigma_group_ratio):
             found = self._field_for(det[group], *box)
@@ -155,13 +155,13 @@ class ParticleFilter(GlobalSearchHandoff):
                 return
             fld, alpha = found
             ll = fld.log_likelihood(self.particles[:, 0], self.particles[:, 1], self.particles[:, 2], det[group])
-            log_l += alpha * ll.sum(axis=1)
-            explained.append(ll > fld.log_clutter + 1.0)
+            log_l += alpha * (ll @ np.ones(ll.shape[1], dtype=np.float32))
+            scored.append((ll, fld.log_clutter))
         self.log_w += log_l
         self.log_w -= self.log_w.max()
         self._w = None
         best = int(np.argmax(self.log_w))
-        self._n_matched = int(sum(np.count_nonzero(e[best]) for e in explained))
+        self._n_matched = sum(int(np.count_nonzero(ll[best] > clutter + 1.0)) for ll, clutter in scored)
         if self._neff() < self.config.resample_neff * self.n:
             self._resample()
 
@@ -211,22 +211,29 @@ class ParticleFilter(GlobalSearchHandoff):
     def _resample(self) -> None:
         """Systematic resampling, then a small Gaussian jitter shaped like the particle covariance."""
         w = self._weights()
+        _, cov = self._moments(w)
         cdf = np.cumsum(w)
         cdf[-1] = 1.0
-        idx = np.searchsorted(cdf, (self._rng.random() + np.arange(self.n)) / self.n)
-        _, cov = self._moments(w)
-        self.particles = self.particles[idx]
-        self.log_w = np.zeros(self.n)
-        self._w = None
+        # the systematic positions (u + j) / n, j = 0..n-1, that fall at or below each cdf value
+        below = np.floor(cdf * self.n - self._rng.random()) + 1.0
+        idx = np.repeat(np.arange(self.n), np.diff(below, prepend=0.0).astype(np.int64))
         h = self.config.roughening * (4.0 / (self.n * 5.0)) ** (1.0 / 7.0)
         chol = np.linalg.cholesky(cov + np.diag([1e-8, 1e-8, 1e-10]))
-        self.particles += h * self._rng.standard_normal((self.n, 3)) @ chol.T
-        self.particles[:, 2] = wrap_angle(self.particles[:, 2])
+        jitter = (h * chol) @ self._rng.standard_normal((3, self.n))
+        resampled = np.empty_like(self.particles, order="F")
+        for i in range(3):
+            np.take(self.particles[:, i], idx, out=resampled[:, i])
+            resampled[:, i] += jitter[i]
+        resampled[:, 2] = wrap_angle(resampled[:, 2])
+        self.particles = resampled
+        self.log_w = np.zeros(self.n)
+        self._w = None
 
     def _moments(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Weighted mean (circular in heading) and covariance of the particles."""
         p = self.particles
-        h = float(np.arctan2(np.dot(w, np.sin(p[:, 2])), np.dot(w, np.cos(p[:, 2]))))
+        h32 = p[:, 2].astype(np.float32)
+        h = float(np.arctan2(np.dot(w, np.sin(h32)), np.dot(w, np.cos(h32))))
         mean = np.array([np.dot(w, p[:, 0]), np.dot(w, p[:, 1]), h])
         d = p - mean
         d[:, 2] = wrap_angle(d[:, 2])
@@ -240,6 +247,6 @@ class ParticleFilter(GlobalSearchHandoff):
             return Estimate(Pose.from_array(mean), cov, "lost", 0, float("nan"))
         w = self._weights()
         mean, cov = self._moments(w)
-        lost = np.sqrt(np.linalg.eigvalsh(cov[:2, :2])[-1]) > self.config.lost_std_m
+        lost = position_std_m(cov) > self.config.lost_std_m
         return Estimate(Pose.from_array(mean), cov, "lost" if lost else "tracking", self._n_matched,
                         float(1.0 / np.dot(w, w)))

@@ -9,7 +9,7 @@ from onboard.parametric import _MixtureCost
 
 def test_gradient_and_hessian_match_finite_differences():
     rng = np.random.default_rng(0)
-    cost = _MixtureCost(rng.normal(0, 20, (6, 2)), rng.normal(0, 20, (9, 2)), rng.normal(0, 1, (6, 9)),
+    cost = _MixtureCost(rng.normal(0, 20, (6, 2)), rng.normal(0, 20, (6, 9, 2)), rng.normal(0, 1, (6, 9)),
                         rng.uniform(5, 20, (6, 9)), 1e-5, np.array([0.5, 0.2, 0.1]), np.diag([1.0, 2.0, 3.0]), 0.7)
     th = np.array([1.0, -0.5, 0.3])
     assert check_grad(lambda t: cost.fun(t)[0], lambda t: cost.fun(t)[1], th) < 1e-4
@@ -67,3 +67,38 @@ def test_competing_optima_collapse_to_one_gaussian_covering_both():
     assert np.allclose(mean, a, atol=1e-6) and np.allclose(cov, c, atol=1e-6)
     mean, cov = _collapse([(np.array([0.0, 0.0, np.pi - 0.01]), c, 1.0), (np.array([0.0, 0.0, -np.pi + 0.01]), c, 1.0)])
     assert abs(abs(mean[2]) - np.pi) < 1e-6                      # headings averaged across the wrap
+
+
+def _crowded_case(seed: int):
+    rng = np.random.default_rng(seed)
+    cmap = CraterMap(rng.uniform(-80, 80, 300), rng.uniform(-80, 80, 300), rng.uniform(3, 20, 300))
+    near = np.flatnonzero(np.hypot(cmap.x, cmap.y) < 40)[:20]
+    det = np.column_stack([cmap.x[near] + rng.normal(0, 1, len(near)), cmap.y[near] + rng.normal(0, 1, len(near)),
+                           cmap.diameter[near], np.full(len(near), 1.0)])
+    return cmap, det
+
+
+def test_candidate_gating_keeps_the_cost_inside_the_gate():
+    from onboard.parametric import ParametricConfig
+    cmap, det = _crowded_case(3)
+    prior, sig = Pose(0.8, -0.6, 0.01), (1.0, 1.0, np.deg2rad(1.0))
+    gated = ParametricLocalizer(cmap, prior, sig)._cost(det)
+    dense = ParametricLocalizer(cmap, prior, sig, config=ParametricConfig(gate_nats=1e6))._cost(det)
+    assert gated.cx.shape[1] < dense.cx.shape[1]          # pruning happened
+    rng = np.random.default_rng(4)
+    for th in prior.as_array() + rng.normal(0, 1, (20, 3)) * [2.0, 2.0, np.deg2rad(2.0)]:
+        f_g, g_g = gated.fun(th)
+        f_d, g_d = dense.fun(th)
+        assert abs(f_g - f_d) < 1e-2 and np.allclose(g_g, g_d, atol=1e-2 * (1 + np.abs(g_d).max()))
+
+
+@pytest.mark.parametrize("seed", [5, 6, 7])
+def test_solve_lands_on_a_local_minimum_downhill_of_the_start(seed):
+    cmap, det = _crowded_case(seed)
+    gm = ParametricLocalizer(cmap, Pose(1.5, -1.0, 0.03), (2.0, 2.0, 0.05))
+    cost = gm._cost(det)
+    start = gm.mean.copy()
+    x = gm._solve(cost, start)
+    f, g = cost.fun(x)
+    assert f <= cost.fun(start)[0]
+    assert np.abs(g).max() < 1e-4 and np.linalg.eigvalsh(cost.hessian(x))[0] > 0

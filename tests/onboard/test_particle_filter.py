@@ -115,3 +115,20 @@ def test_each_detection_counts_with_its_own_sigma():
     assert mixed < 0.6 * shared and mixed <= precise_only * 1.05
     with pytest.raises(ValueError, match="sigma_group_ratio"):
         ParticleFilter(cmap, truth, (1.0, 1.0, 0.01), config=PFConfig(sigma_group_ratio=1.0))
+
+
+def test_likelihood_gather_matches_a_direct_table_lookup(cmap):
+    """The remap-based gather reads, for every (pose, detection), the cell of its diameter bin under the point."""
+    fld = LikelihoodField(cmap, (0.0, 0.0), 60.0, 2.0, MeasurementConfig())
+    rng = np.random.default_rng(9)
+    x, y, h = rng.uniform(-20, 20, 300), rng.uniform(-20, 20, 300), rng.uniform(-np.pi, np.pi, 300)
+    det = np.column_stack([rng.uniform(-25, 25, 7), rng.uniform(-25, 25, 7), rng.uniform(2, 30, 7)])
+    got = fld.log_likelihood(x, y, h, det)
+    px = x[:, None] + np.cos(h)[:, None] * det[:, 0] - np.sin(h)[:, None] * det[:, 1]
+    py = y[:, None] + np.sin(h)[:, None] * det[:, 0] + np.cos(h)[:, None] * det[:, 1]
+    col0, row0 = fld.bin_origins(det[:, 2])
+    want = fld.image[row0 + np.floor((py - fld.y0) / fld.res).astype(int),
+                     col0 + np.floor((px - fld.x0) / fld.res).astype(int)]
+    assert got.shape == (300, 7) and got.dtype == np.float32
+    assert np.mean(got == want) > 0.999   # float32 coordinates may round a point on a cell edge to the neighbour
+    assert np.allclose(got, want, atol=1.0)
