@@ -72,6 +72,13 @@ class ParametricConfig:
     global_search: GlobalConfig = field(default_factory=GlobalConfig)
 
 
+def _positive_definite_3x3(h: np.ndarray) -> bool:
+    """Whether the symmetric 3x3 matrix ``h`` is positive definite (Sylvester: all leading minors > 0)."""
+    (a, b, c), (_, d, e), (_, _, f) = h.tolist()
+    m2 = a * d - b * b
+    return a > 0.0 and m2 > 0.0 and a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d) > 0.0
+
+
 def _median(a: np.ndarray) -> float:
     """Median of all elements of ``a`` (NaN-free), without ``np.median``'s overhead on small arrays."""
     v = np.sort(a, axis=None)
@@ -270,20 +277,18 @@ class ParametricLocalizer(GlobalSearchHandoff):
                         options={"maxiter": self.config.max_iter}).x
 
     def _newton(self, cost: _MixtureCost, start: np.ndarray) -> np.ndarray | None:
-        """Newton iterations from ``start`` while each lowers the cost at a positive-definite Hessian; the point
-        once a step is below ``step_tol_m`` / ``step_tol_rad``, None when a guard fails first."""
+        """Newton iterations from ``start`` while each lowers the cost at a positive-definite Hessian; the last
+        point once the step from it is below ``step_tol_m`` / ``step_tol_rad``, None when a guard fails first."""
         cfg = self.config
         x = start.copy()
         f, g = cost.fun(x)
         for _ in range(cfg.max_iter):
             hess = cost.hessian(x)
-            try:
-                np.linalg.cholesky(hess)
-            except np.linalg.LinAlgError:
+            if not _positive_definite_3x3(hess):
                 return None
             step = np.linalg.solve(hess, g)
             if np.abs(step[:2]).max() <= cfg.step_tol_m and abs(step[2]) <= cfg.step_tol_rad:
-                return x - step
+                return x   # converged; x (within the tolerance of the optimum) has its derivatives cached
             f_new, g_new = cost.fun(x - step)
             if not f_new <= f:
                 return None
@@ -330,11 +335,12 @@ class ParametricLocalizer(GlobalSearchHandoff):
         (k, M) log weights (-inf pads) and variances, M the most candidates any detection keeps (at least 1).
         """
         cfg = self.config
-        c, s = np.cos(self.mean[2]), np.sin(self.mean[2])
-        pred = z @ np.array([[c, s], [-s, c]]) + self.mean[:2]
-        lever2 = (z**2).sum(axis=1) * self.cov[2, 2]
+        c, s = math.cos(self.mean[2]), math.sin(self.mean[2])
+        px = self.mean[0] + c * z[:, 0] - s * z[:, 1]                  # predicted map positions (k,)
+        py = self.mean[1] + s * z[:, 0] + c * z[:, 1]
+        lever2 = (z[:, 0] ** 2 + z[:, 1] ** 2) * self.cov[2, 2]
         allow = cfg.gate_sigmas * np.sqrt(position_std_m(self.cov) ** 2 + lever2)
-        dist = np.hypot(pred[:, 0, None] - cat_xy[None, :, 0], pred[:, 1, None] - cat_xy[None, :, 1])
+        dist = np.hypot(px[:, None] - cat_xy[:, 0], py[:, None] - cat_xy[:, 1])
         gap = np.maximum(dist - allow[:, None], 0.0)
         a, b = np.nonzero(log_w - np.log(2.0 * np.pi * s2) - 0.5 * gap**2 / s2 > np.log(cfg.clutter) - cfg.gate_nats)
         counts = np.bincount(a, minlength=len(z))

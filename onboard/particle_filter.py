@@ -60,16 +60,17 @@ def sigma_groups(sigma: np.ndarray, ratio: float) -> list[np.ndarray]:
     """Index groups of ``sigma`` (m; NaN = unknown, its own group) whose values lie within the factor ``ratio``
     of the group's smallest, smallest sigmas first."""
     order = np.argsort(sigma)               # NaN last
-    groups: list[list[int]] = []
-    start = np.nan
-    for i in order:
-        s = sigma[i]
-        if groups and ((np.isnan(s) and np.isnan(start)) or s < start * ratio):
-            groups[-1].append(int(i))
-        else:
-            groups.append([int(i)])
-            start = s
-    return [np.array(g) for g in groups]
+    values = sigma[order]
+    n_known = int(np.count_nonzero(~np.isnan(values)))
+    groups: list[np.ndarray] = []
+    i = 0
+    while i < n_known:
+        j = max(int(np.searchsorted(values[:n_known], values[i] * ratio, side="left")), i + 1)
+        groups.append(order[i:j])
+        i = j
+    if n_known < len(order):
+        groups.append(order[n_known:])
+    return groups
 
 
 class ParticleFilter(GlobalSearchHandoff):

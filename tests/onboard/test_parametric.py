@@ -102,3 +102,12 @@ def test_solve_lands_on_a_local_minimum_downhill_of_the_start(seed):
     f, g = cost.fun(x)
     assert f <= cost.fun(start)[0]
     assert np.abs(g).max() < 1e-4 and np.linalg.eigvalsh(cost.hessian(x))[0] > 0
+
+
+def test_positive_definite_check_agrees_with_eigenvalues():
+    from onboard.parametric import _positive_definite_3x3
+    rng = np.random.default_rng(11)
+    for _ in range(500):
+        a = rng.normal(size=(3, 3))
+        h = a @ a.T - rng.uniform(0, 2) * np.eye(3)
+        assert _positive_definite_3x3(h) == (np.linalg.eigvalsh(h)[0] > 0)
