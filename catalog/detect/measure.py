@@ -3,8 +3,12 @@
 DTM depths are model-based where the DTM's resolution limits them (:mod:`catalog.detect.depth_fit`: a crater
 profile blurred by the DTM's point-spread function, fitted by least squares) and plain rim-to-floor readings where
 the crater is well resolved, or where the model fit fails (the fallback; ``Depths.source`` says which was used).
+Where a DTM site has enough craters, each DTM depth is then shrunk towards the site's typical depth-to-diameter
+ratio (an empirical log-normal prior, :func:`shrink_to_prior`), weighted by the reading's own sigma.
 Shadow depths invert the dark run along the sun line for a paraboloid: a cast shadow from the sun-side crest, or,
-for short runs at moderate incidence, a lit sun-side wall too dim to tell from shadow.
+for short runs at moderate incidence, a lit sun-side wall too dim to tell from shadow. A crater whose sun-side rim
+shows no dark run at all is shallower than the paraboloid that would show one: an upper bound that
+:func:`combine_depths` applies to its DTM depth.
 
 Pixel units throughout (diameters and depths in pixel heights); callers multiply by the ground
 resolution. Angles in degrees.
@@ -15,6 +19,7 @@ import logging
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.stats import norm
 
 from catalog.detect.depth_fit import DepthFitConfig, fit_depths
 from catalog.detect.rim import RimConfig, fit_rims
@@ -28,6 +33,45 @@ _MAX_SHADOW_FRACTION = 0.95
 _TILT_SAMPLES = 2001
 #: central-difference steps of the shadow-depth sigma propagation: run length (pixels), incidence (degrees)
 _LENGTH_STEP_PX, _INCIDENCE_STEP_DEG = 0.05, 0.1
+
+
+@dataclass(frozen=True)
+class DepthPriorConfig:
+    """Empirical log-normal prior on the depth-to-diameter ratio of a site's craters (DTM depths only).
+
+    The prior's centre is the median of ``ln(depth / D)`` over the site's own DTM readings with a sigma below their
+    depth (no truth involved); its spread is ``log_sigma``.
+    log_sigma: spread of ``ln(d / D)`` among craters, natural-log units (0.28: the matched craters of sim tuning
+        seeds 10-15 have a robust spread of 0.29; with 0.20 / 0.28 / 0.35 the combined DTM + shadow median depth
+        error there was 0.137 / 0.129 / 0.132, on seeds 100-102 0.130 / 0.120 / 0.116).
+    min_craters: readings needed to centre the prior (30); with fewer the depths are left unshrunk.
+    """
+
+    log_sigma: float = 0.28
+    min_craters: int = 30
+
+
+@dataclass(frozen=True)
+class ShadowBoundConfig:
+    """How the absence of a dark run at the sun-side rim bounds a DTM depth (:func:`combine_depths`).
+
+    A sharp paraboloid shows a dark run once its rim slope ``4 d / D`` exceeds the dark tilt (the cast-shadow
+    elevation, or the dim-wall tilt with ``MeasureConfig.shadow_dimmed_walls``): ``Depths.upper_px``. Rounded
+    crests are less steep, so the likelihood of "no run" given a depth d is a soft step,
+    ``eps + (1 - eps) Phi((ln upper + log_offset - ln d) / log_sigma)``.
+    log_offset: the step's centre above the sharp-paraboloid bound, natural log (0.3, i.e. x1.35).
+    log_sigma: the step's width, natural log (0.2).
+    outlier_probability: ``eps``, the chance that the run is missing for another reason (a misplaced circle, a
+        failed measurement), so a bound that contradicts the DTM reading is discounted (0.05).
+    Calibrated on sim tuning seeds 10-15 and 100-102 (replayed on cached detections, craters with a prior-shrunk
+    DTM depth and no run): median error 0.195 ->
+    0.133; offsets 0.2 / 0.3 / 0.4 gave 0.139 / 0.133 / 0.136, eps 0 / 0.02 / 0.05 / 0.1 gave 0.136 / 0.128 /
+    0.133 / 0.141 (eps 0 ruins the high-incidence sites, where the bound lies far below every reading).
+    """
+
+    log_offset: float = 0.3
+    log_sigma: float = 0.2
+    outlier_probability: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -54,6 +98,8 @@ class MeasureConfig:
         can be a dim wall rather than a cast shadow; depths take the shallower of the two readings (True; False =
         cast shadow only, the plain paraboloid formula).
     shadow_length: measurement of shadow lengths in the image for craters no shadow detector measured.
+    depth_prior: empirical d/D prior that DTM depths are shrunk towards (None = none; see :func:`shrink_to_prior`).
+    no_shadow_bound: how a missing dark run bounds a DTM depth (None = not used; see :class:`ShadowBoundConfig`).
     """
 
     rim: RimConfig = field(default_factory=lambda: RimConfig(iterations=1, r_inner=0.75, r_outer=1.3))
@@ -66,6 +112,8 @@ class MeasureConfig:
     shadow_model_sigma_fraction: float = 0.18
     shadow_dimmed_walls: bool = True
     shadow_length: ShadowLengthConfig = field(default_factory=ShadowLengthConfig)
+    depth_prior: DepthPriorConfig | None = field(default_factory=DepthPriorConfig)
+    no_shadow_bound: ShadowBoundConfig | None = field(default_factory=ShadowBoundConfig)
 
 
 #: values of :attr:`Depths.source`
@@ -78,11 +126,14 @@ class Depths:
 
     source: per crater, how the depth was measured (one of :data:`SOURCES`: "rim" = DTM rim-to-floor, "model" =
     DTM profile fit, "shadow", "combined" = inverse-variance mean of DTM and shadow, "" = none); None if unset.
+    upper_px: per crater, the depth above which a sharp paraboloid would show a dark run at the sun-side rim, where
+    the image shows none (NaN elsewhere; from :func:`shadow_depths`); None if unset.
     """
 
     depth_px: np.ndarray
     sigma_px: np.ndarray
     source: np.ndarray | None = None
+    upper_px: np.ndarray | None = None
 
 
 def rim_to_floor_depths(height_px: np.ndarray | list[np.ndarray], circles: np.ndarray,
@@ -109,7 +160,10 @@ def dtm_depths(height_px: np.ndarray | list[np.ndarray], circles: np.ndarray, co
 
     ``height_px`` is the DTM (NaN = no data) or its pyramid (:func:`scale_space.pyramid`). Craters resolved by the
     DTM (radius > PSF sigma / ``config.resolved_psf_fraction``) get the rim-to-floor reading, the others the
-    profile fit of :func:`depth_fit.fit_depths`; either falls back to the other where it fails.
+    profile fit of :func:`depth_fit.fit_depths`; either falls back to the other where it fails. With
+    ``config.depth_prior`` the readings of unresolved craters are then shrunk towards the site's typical d/D
+    (:func:`shrink_to_prior`; on the native-resolution eval DEMs, where every crater is resolved, shrinking the
+    resolved readings too raised the median error from 0.042 to 0.043).
     """
     circles = np.asarray(circles, float).reshape(-1, 3)
     if circles.shape[0] == 0:
@@ -128,7 +182,49 @@ def dtm_depths(height_px: np.ndarray | list[np.ndarray], circles: np.ndarray, co
     if fallback.any():
         LOG.info("DTM depths: model fit failed for %d of %d unresolved craters; rim-to-floor used (biased low)",
                  int(fallback.sum()), int((~resolved).sum()))
-    return Depths(depth_px=depth, sigma_px=sigma, source=source)
+    measured = Depths(depth_px=depth, sigma_px=sigma, source=source)
+    if config.depth_prior is None:
+        return measured
+    shrunk = shrink_to_prior(measured, circles[:, 2], config.depth_prior)
+    direct = resolved & ~use_model  # resolved rim-to-floor readings are not limited by the DTM: kept as read
+    return Depths(depth_px=np.where(direct, depth, shrunk.depth_px), sigma_px=np.where(direct, sigma, shrunk.sigma_px),
+                  source=source)
+
+
+def prior_log_ratio(depths: Depths, diameter_px: np.ndarray, config: DepthPriorConfig = DepthPriorConfig()
+                    ) -> float | None:
+    """Centre of the empirical d/D prior: median ``ln(depth / D)`` over the readings whose sigma is below their
+    depth, or None with fewer than ``config.min_craters`` of them."""
+    d, s, diameter = depths.depth_px, depths.sigma_px, np.asarray(diameter_px, float)
+    with np.errstate(invalid="ignore"):
+        usable = np.isfinite(d) & (d > 0) & (s < d) & (diameter > 0)
+    if usable.sum() < config.min_craters:
+        return None
+    return float(np.median(np.log(d[usable] / diameter[usable])))
+
+
+def shrink_to_prior(depths: Depths, diameter_px: np.ndarray, config: DepthPriorConfig = DepthPriorConfig()
+                    ) -> Depths:
+    """Posterior depths (pixel units) of craters of diameters ``diameter_px`` given their readings ``depths`` and a
+    log-normal prior on d/D centred by :func:`prior_log_ratio` with spread ``config.log_sigma``.
+
+    In log space: ``ln(d / D) = (mu / t^2 + ln(d_m / D) / r^2) / (1 / t^2 + 1 / r^2)`` with ``r = sigma / d_m``
+    the reading's relative sigma, ``t = config.log_sigma``; the sigma becomes ``d / sqrt(1 / t^2 + 1 / r^2)``.
+    Precise readings (resolved craters) barely move, noisy ones move most of the way to the site's typical d/D.
+    Without a prior (too few readings) the depths are returned unchanged.
+    """
+    mu = prior_log_ratio(depths, diameter_px, config)
+    if mu is None:
+        return depths
+    d, diameter = depths.depth_px, np.asarray(diameter_px, float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        usable = np.isfinite(d) & (d > 0) & np.isfinite(depths.sigma_px) & (depths.sigma_px > 0)
+        w_prior, w_reading = config.log_sigma ** -2, (d / depths.sigma_px) ** 2
+        log_ratio = (mu * w_prior + np.log(d / diameter) * w_reading) / (w_prior + w_reading)
+        posterior = diameter * np.exp(log_ratio)
+        sigma = posterior / np.sqrt(w_prior + w_reading)
+    return Depths(depth_px=np.where(usable, posterior, d), sigma_px=np.where(usable, sigma, depths.sigma_px),
+                  source=depths.source)
 
 
 def dim_wall_tilt_deg(sun_incidence_deg: float, dark_fraction: float) -> float:
@@ -164,7 +260,10 @@ def shadow_depths(diameter_px: np.ndarray, shadow_length_px: np.ndarray, sun_inc
     """Depths of paraboloidal bowls from the length of the dark run along the sun direction (pixels).
 
     A ray from the sun-side rim crest at elevation ``e = 90 - incidence`` meets the paraboloid
-    ``z = d ((r / R)^2 - 1)`` after ``L``; solving gives ``d = tan(e) D^2 / (4 (D - L))``. With
+    ``z = d ((r / R)^2 - 1)`` after ``L``; solving gives ``d = tan(e) D^2 / (4 (D - L))``. A zero length (no dark
+    run at the rim, see :func:`shadow_length.measure_shadow_lengths`) gives no depth but ``upper_px``: a paraboloid
+    shows a run once its rim slope ``4 d / D`` exceeds the dark tilt, so ``d < tan(tilt) D / 4`` (None without
+    ``config.no_shadow_bound``). With
     ``config.shadow_dimmed_walls`` a run may instead end where the lit sun-side wall becomes bright enough
     (:func:`_paraboloid_shadow_depth`). Shadows reaching the far wall (L >= 0.95 D) give a lower bound, reported
     with a 50 % sigma. Sigma propagates the shadow length and the incidence uncertainty (numerically) and adds
@@ -191,21 +290,69 @@ def shadow_depths(diameter_px: np.ndarray, shadow_length_px: np.ndarray, sun_inc
     truncated = length >= _MAX_SHADOW_FRACTION * diameter
     sigma = np.where(truncated, np.maximum(sigma, 0.5 * depth), sigma)
     measurable = np.isfinite(length) & (length > 0) & np.isfinite(depth)
+    dark_tilt = 90.0 - sun_incidence_deg
+    if config.shadow_dimmed_walls:
+        dark_tilt = min(dark_tilt, dim_wall_tilt_deg(sun_incidence_deg, dark))
+    upper = np.where(length == 0.0, np.tan(np.radians(dark_tilt)) * diameter / 4.0, np.nan)
     return Depths(depth_px=np.where(measurable, depth, np.nan), sigma_px=np.where(measurable, sigma, np.nan),
-                  source=np.where(measurable, "shadow", "").astype(object))
+                  source=np.where(measurable, "shadow", "").astype(object),
+                  upper_px=None if config.no_shadow_bound is None else upper)
 
 
-def combine_depths(dtm: Depths, shadow: Depths) -> Depths:
-    """Inverse-variance weighted mean of DTM and shadow depths where both exist (their errors are independent:
-    heights against image brightness), else whichever exists. Pixel units; sources become "combined"."""
-    d1, s1, d2, s2 = dtm.depth_px, dtm.sigma_px, shadow.depth_px, shadow.sigma_px
-    both = np.isfinite(d1) & np.isfinite(s1) & np.isfinite(d2) & np.isfinite(s2) & (s1 > 0) & (s2 > 0)
+def apply_upper_bound(depth: np.ndarray, sigma: np.ndarray, upper: np.ndarray,
+                      config: ShadowBoundConfig = ShadowBoundConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """Posterior depth and sigma (pixel units) of readings ``depth`` +- ``sigma`` (log-normal) given that no dark run
+    showed where a paraboloid deeper than ``upper`` would show one (:class:`ShadowBoundConfig` likelihood).
+
+    The log-normal reading times the probit step is a skew-normal in log depth: with ``m = ln depth``,
+    ``r = sigma / depth``, ``s^2 = r^2 + log_sigma^2``, ``z = (ln upper + log_offset - m) / s`` and
+    ``lam = phi(z) / Phi(z)``, the bounded component has mean ``m - r^2 lam / s`` and variance
+    ``r^2 (1 - r^2 lam (z + lam) / s^2)``; it is mixed with the unbounded reading by the outlier probability.
+    Entries without a finite ``upper`` are returned unchanged.
+    """
     with np.errstate(invalid="ignore", divide="ignore"):
-        w1, w2 = 1.0 / s1 ** 2, 1.0 / s2 ** 2
-        mean, sigma = (w1 * d1 + w2 * d2) / (w1 + w2), 1.0 / np.sqrt(w1 + w2)
+        usable = np.isfinite(upper) & (upper > 0) & np.isfinite(depth) & (depth > 0) & np.isfinite(sigma) & (sigma > 0)
+        m, r = np.log(depth), sigma / depth
+        s = np.hypot(r, config.log_sigma)
+        z = (np.log(upper) + config.log_offset - m) / s
+        phi_z = np.maximum(norm.cdf(z), 1e-300)
+        lam = norm.pdf(z) / phi_z
+        bounded_mean = m - r ** 2 * lam / s
+        bounded_var = r ** 2 * (1.0 - r ** 2 * lam * (z + lam) / s ** 2)
+        w_bounded = (1.0 - config.outlier_probability) * phi_z
+        p = w_bounded / (w_bounded + config.outlier_probability)
+        mean = p * bounded_mean + (1.0 - p) * m
+        var = p * (bounded_var + (bounded_mean - mean) ** 2) + (1.0 - p) * (r ** 2 + (m - mean) ** 2)
+        posterior = np.exp(mean)
+    return (np.where(usable, posterior, depth),
+            np.where(usable, posterior * np.sqrt(np.maximum(var, 0.0)), sigma))
+
+
+def combine_depths(dtm: Depths, shadow: Depths, config: MeasureConfig = MeasureConfig()) -> Depths:
+    """Inverse-variance weighted mean of the log depths of DTM and shadow readings where both exist (their errors
+    are independent: heights against image brightness), else whichever exists. Pixel units; sources become
+    "combined". Where the image showed no dark run (``shadow.upper_px``), the DTM depth is bounded by
+    :func:`apply_upper_bound` (``config.no_shadow_bound``; the source stays the DTM's).
+
+    Both readings' errors scale with the depth (shadow model error, the d/D prior in DTM depths), so the mean is
+    taken in log space with the relative sigmas ``r = sigma / d`` (a linear mean of relative-sigma readings favours
+    the lower one: median bias -2.3 % against -0.4 % on sim tuning seeds 10-15); the sigma is
+    ``d / sqrt(1 / r1^2 + 1 / r2^2)``.
+    """
+    d1, s1, d2, s2 = dtm.depth_px, dtm.sigma_px, shadow.depth_px, shadow.sigma_px
+    with np.errstate(invalid="ignore", divide="ignore"):
+        both = (np.isfinite(d1) & np.isfinite(s1) & np.isfinite(d2) & np.isfinite(s2) & (s1 > 0) & (s2 > 0)
+                & (d1 > 0) & (d2 > 0))
+        w1, w2 = (d1 / s1) ** 2, (d2 / s2) ** 2
+        mean = np.exp((w1 * np.log(d1) + w2 * np.log(d2)) / (w1 + w2))
+        sigma = mean / np.sqrt(w1 + w2)
     only_shadow = ~np.isfinite(d1) & np.isfinite(d2)
     depth = np.where(both, mean, np.where(only_shadow, d2, d1))
     out_sigma = np.where(both, sigma, np.where(only_shadow, s2, s1))
+    if shadow.upper_px is not None and config.no_shadow_bound is not None:
+        bounded = ~both & ~only_shadow
+        depth, out_sigma = apply_upper_bound(depth, out_sigma, np.where(bounded, shadow.upper_px, np.nan),
+                                             config.no_shadow_bound)
     sources = [np.full(len(d1), "", object) if x.source is None else x.source for x in (dtm, shadow)]
     source = np.where(both, "combined", np.where(only_shadow, sources[1], sources[0])).astype(object)
     return Depths(depth_px=depth, sigma_px=out_sigma, source=source)

@@ -4,9 +4,11 @@ For each crater circle the image is sampled on a line through the centre along t
 from just outside the sun-side rim to the anti-sun rim. At low sun the sun-side inner wall is in
 shadow from the rim crest onwards, so the shadow is the dark run that starts at the sun-side rim;
 "dark" is relative to the crater's own surroundings (a ring outside the rim), so albedo and
-regional brightness changes do not matter. Unreliable lengths are NaN: no dark run starting at the
-rim, a run reaching the far rim (the floor is hidden: only a lower bound), a line leaving the
-image, a run or a crater too small in pixels. All craters are sampled at once (one ``cv2.remap``).
+regional brightness changes do not matter. A crater whose line shows no dark run starting at the
+sun-side rim gets length 0 (a measured absence: the bowl is too shallow to cast or show a shadow;
+``ShadowLengthConfig.zero_without_run``). Unreliable lengths are NaN: a run reaching the far rim
+(the floor is hidden: only a lower bound), a line leaving the image, a run or a crater too small in
+pixels. All craters are sampled at once (one ``cv2.remap``).
 
 Pixel frame: row 0 = north, sun direction from :func:`shading.sun_direction_px`. Lengths in pixels.
 """
@@ -37,6 +39,9 @@ class ShadowLengthConfig:
     min_length_px / min_diameter_px: smallest run and crater measured (1.5 / 8).
     length_gain: true / thresholded length (1.0): the threshold halfway to full shadow cuts the
         penumbra in its middle.
+    zero_without_run: craters (of at least ``min_diameter_px``, line and surroundings inside the image) whose
+        line has no dark sample within ``start_window`` of the sun-side rim get length 0 instead of NaN (True;
+        :func:`catalog.detect.measure.shadow_depths` turns that into an upper bound on the depth, no depth).
     """
 
     dark_fraction: float = 0.5
@@ -48,6 +53,7 @@ class ShadowLengthConfig:
     min_length_px: float = 1.5
     min_diameter_px: float = 8.0
     length_gain: float = 1.0
+    zero_without_run: bool = True
 
 
 def _remap(image: np.ndarray, cols: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -62,7 +68,8 @@ def measure_shadow_lengths(image: np.ndarray, circles: np.ndarray, sun_azimuth_d
 
     ``image``: radiance, any numeric dtype, row 0 = north. ``circles``: ``(k, 3)`` of
     ``col, row, diameter`` in pixels. ``sun_azimuth_deg``: clockwise from north, towards the sun.
-    Returns ``(k,)`` lengths, NaN where no reliable shadow was found.
+    Returns ``(k,)`` lengths: 0 where the sun-side rim shows no dark run (with ``config.zero_without_run``),
+    NaN where no reliable length was found.
     """
     circles = np.asarray(circles, float).reshape(-1, 3)
     if circles.shape[0] == 0:
@@ -93,7 +100,8 @@ def measure_shadow_lengths(image: np.ndarray, circles: np.ndarray, sun_azimuth_d
     end = np.where(lit_after.any(axis=1), np.argmax(lit_after, axis=1), n)  # first lit sample past the run
     t_first, t_end = t[first], start_t - (end - 0.5) * step_t
     length = (np.minimum(t_first, 1.0) - t_end) * radius[:, 0] * config.length_gain
-    ok = (has_dark & np.isfinite(reference) & np.isfinite(line).all(axis=1) & (t_first >= 1.0 - config.start_window)
-          & (t_end > -config.far_rim_limit) & (length >= config.min_length_px)
-          & (2.0 * radius[:, 0] >= config.min_diameter_px))
-    return np.where(ok, length, np.nan)
+    valid = np.isfinite(reference) & np.isfinite(line).all(axis=1) & (2.0 * radius[:, 0] >= config.min_diameter_px)
+    at_rim = has_dark & (t_first >= 1.0 - config.start_window)
+    ok = valid & at_rim & (t_end > -config.far_rim_limit) & (length >= config.min_length_px)
+    none = valid & ~at_rim if config.zero_without_run else np.zeros_like(ok)
+    return np.where(ok, length, np.where(none, 0.0, np.nan))

@@ -9,7 +9,7 @@ import pytest
 
 from catalog.detect.measure import MeasureConfig, shadow_depths
 from catalog.detect.shading import sun_direction_px
-from catalog.detect.shadow_length import measure_shadow_lengths
+from catalog.detect.shadow_length import ShadowLengthConfig, measure_shadow_lengths
 
 
 def _scene(circles: np.ndarray, lengths: np.ndarray, azimuth: float, shape=(300, 300), seed: int = 0,
@@ -46,16 +46,19 @@ def test_lengths_relative_to_local_surroundings():
     np.testing.assert_allclose(measured, lengths, atol=1.5)
 
 
-def test_unreliable_shadows_are_nan():
-    circles = np.array([[60.0, 60.0, 40.0],     # no shadow
+def test_unreliable_shadows_are_nan_and_absent_ones_zero():
+    circles = np.array([[60.0, 60.0, 40.0],     # no shadow: 0
                         [160.0, 60.0, 40.0],    # shadow reaching the far rim
                         [240.0, 60.0, 6.0],     # crater too small
-                        [60.0, 200.0, 40.0],    # dark run in the middle, not at the rim
+                        [60.0, 200.0, 40.0],    # dark run in the middle, not at the rim: 0
                         [5.0, 150.0, 40.0]])    # line leaves the image
     image = _scene(circles[[0, 1, 2, 4]], np.array([0.0, 40.0, 3.0, 10.0]), 90.0)
-    image[195:206, 50:60] = 10.0  # a dark spot inside the last crater, away from its rim
+    image[195:206, 50:60] = 10.0  # a dark spot inside the fourth crater, away from its rim
     measured = measure_shadow_lengths(image, circles, 90.0)
-    assert np.isnan(measured).all()
+    np.testing.assert_array_equal(measured[[0, 3]], [0.0, 0.0])
+    assert np.isnan(measured[[1, 2, 4]]).all()
+    legacy = measure_shadow_lengths(image, circles, 90.0, ShadowLengthConfig(zero_without_run=False))
+    assert np.isnan(legacy).all()
 
 
 def test_empty_and_bad_input():

@@ -1,4 +1,5 @@
-"""Depth measurements: DTM depth selection (rim-to-floor / model fit), shadow sigmas, their combination."""
+"""Depth measurements: DTM depth selection (rim-to-floor / model fit), the d/D prior, shadow sigmas and bounds, their
+combination."""
 from __future__ import annotations
 
 import cv2
@@ -6,8 +7,9 @@ import numpy as np
 import pytest
 
 from catalog.detect.depth_fit import DepthFitConfig
-from catalog.detect.measure import (Depths, MeasureConfig, combine_depths, dim_wall_tilt_deg, dtm_depths,
-                                    shadow_depths)
+from catalog.detect.measure import (DepthPriorConfig, Depths, MeasureConfig, ShadowBoundConfig, apply_upper_bound,
+                                    combine_depths, dim_wall_tilt_deg, dtm_depths, prior_log_ratio, shadow_depths,
+                                    shrink_to_prior)
 
 
 def _bowl(shape, col, row, diameter, depth):
@@ -70,8 +72,70 @@ def test_combine_depths_inverse_variance():
     shadow = Depths(np.array([12.0, nan, 6.0, nan]), np.array([2.0, nan, 0.5, nan]),
                     np.array(["shadow", "", "shadow", ""], object))
     out = combine_depths(dtm, shadow)
-    assert out.depth_px[0] == pytest.approx((10.0 / 1.0 + 12.0 / 4.0) / (1.0 + 0.25))
-    assert out.sigma_px[0] == pytest.approx(1.0 / np.sqrt(1.25))
+    w_dtm, w_shadow = (10.0 / 1.0) ** 2, (12.0 / 2.0) ** 2  # inverse relative variances
+    mean = np.exp((w_dtm * np.log(10.0) + w_shadow * np.log(12.0)) / (w_dtm + w_shadow))
+    assert 10.0 < out.depth_px[0] < 11.0  # nearer the relatively more precise DTM reading
+    assert out.depth_px[0] == pytest.approx(mean)
+    assert out.sigma_px[0] == pytest.approx(mean / np.sqrt(w_dtm + w_shadow))
     np.testing.assert_array_equal(out.depth_px[1:3], [4.0, 6.0])
     assert np.isnan(out.depth_px[3]) and np.isnan(out.sigma_px[3])
     assert list(out.source) == ["combined", "rim", "shadow", ""]
+
+
+def test_prior_shrinks_noisy_readings_most():
+    """Readings of 40 craters at d/D 0.1 centre the prior; a noisy outlier moves most of the way to it, a precise
+    one barely; too few readings leave the depths unchanged."""
+    diameter = np.full(42, 20.0)
+    depth = np.r_[np.full(40, 2.0), 4.0, 4.0]
+    sigma = np.r_[np.full(40, 0.5), 4.0, 0.2]  # the noisy outlier (sigma 100 %), the precise one (5 %)
+    readings = Depths(depth, sigma, np.full(42, "model", object))
+    config = DepthPriorConfig(log_sigma=0.28)
+    assert prior_log_ratio(readings, diameter, config) == pytest.approx(np.log(0.1))
+    out = shrink_to_prior(readings, diameter, config)
+    assert 2.0 < out.depth_px[40] < 2.3 and out.sigma_px[40] < 0.3 * out.depth_px[40]
+    assert 3.9 < out.depth_px[41] < 4.0
+    w_prior, w_reading = 0.28 ** -2, (2.0 / 0.5) ** 2  # readings at the prior's centre stay there, sharper
+    np.testing.assert_allclose(out.depth_px[:40], 2.0)
+    np.testing.assert_allclose(out.sigma_px[:40], 2.0 / np.sqrt(w_prior + w_reading))
+    assert list(out.source) == list(readings.source)
+    few = Depths(depth[:10], sigma[:10])
+    assert prior_log_ratio(few, diameter[:10], config) is None
+    assert shrink_to_prior(few, diameter[:10], config) is few
+
+
+def test_shadowless_rim_gives_an_upper_bound():
+    diameter, incidence = np.array([40.0, 40.0, 40.0]), 60.0
+    out = shadow_depths(diameter, np.array([0.0, np.nan, 20.0]), incidence)
+    tilt = min(30.0, dim_wall_tilt_deg(incidence, MeasureConfig().shadow_length.dark_fraction))
+    assert np.isnan(out.depth_px[:2]).all() and np.isfinite(out.depth_px[2])
+    assert out.upper_px[0] == pytest.approx(np.tan(np.radians(tilt)) * 40.0 / 4.0)
+    assert np.isnan(out.upper_px[1:]).all()
+    cast_only = shadow_depths(diameter[:1], np.array([0.0]), incidence, config=MeasureConfig(shadow_dimmed_walls=False))
+    assert cast_only.upper_px[0] == pytest.approx(np.tan(np.radians(30.0)) * 40.0 / 4.0)
+    assert shadow_depths(diameter, np.zeros(3), incidence, config=MeasureConfig(no_shadow_bound=None)).upper_px is None
+
+
+def test_upper_bound_pulls_deep_readings_down_unless_contradicted():
+    config = ShadowBoundConfig(log_offset=0.3, log_sigma=0.2, outlier_probability=0.05)
+    upper = np.array([2.0, 2.0, 2.0, 0.2, np.nan])
+    depth, sigma = np.array([1.0, 4.0, 4.0, 4.0, 4.0]), np.array([0.1, 1.2, 0.2, 1.2, 1.2])
+    out, out_sigma = apply_upper_bound(depth, sigma, upper, config)
+    assert out[0] == pytest.approx(1.0, rel=0.02)  # far below the bound: unchanged
+    assert 2.0 < out[1] < 3.2 and out_sigma[1] < sigma[1]  # uncertain and above the bound: pulled towards it
+    assert out[2] > 3.6  # precise reading far above the bound: the missing run is more likely an outlier
+    assert out[3] == pytest.approx(4.0, rel=0.02)  # a bound far below any plausible depth is discounted
+    assert out[4] == 4.0 and out_sigma[4] == 1.2
+    none = apply_upper_bound(depth, sigma, upper, ShadowBoundConfig(outlier_probability=0.0))[0]
+    assert none[3] < 1.0  # without the outlier term the contradicting bound would win
+
+
+def test_combine_depths_bounds_dtm_depths_without_a_shadow():
+    nan = np.nan
+    dtm = Depths(np.array([4.0, 4.0]), np.array([1.2, 1.2]), np.array(["model", "model"], object))
+    shadow = Depths(np.array([nan, nan]), np.array([nan, nan]), np.array(["", ""], object),
+                    upper_px=np.array([2.0, nan]))
+    out = combine_depths(dtm, shadow)
+    assert out.depth_px[0] < 3.2 and out.depth_px[1] == 4.0
+    assert list(out.source) == ["model", "model"]
+    unbounded = combine_depths(dtm, shadow, MeasureConfig(no_shadow_bound=None))
+    np.testing.assert_array_equal(unbounded.depth_px, [4.0, 4.0])
