@@ -4,6 +4,8 @@ Circles are ``(n, 3)`` arrays of ``col, row, diameter`` in one pixel frame.
 """
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -23,30 +25,45 @@ def circle_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return inter / (np.pi * (r1 ** 2 + r2 ** 2) - inter)
 
 
+def overlapping_pairs(circles: np.ndarray, iou_threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """All ordered pairs ``(i, j)``, ``i != j``, of ``circles`` (n, 3) with circle IoU >= ``iou_threshold``
+    (computed as ``circle_iou(circles[i], circles[j])``), sorted by ``i`` then ``j``.
+
+    One k-d tree query and one vectorised IoU: IoU >= t needs a radius ratio >= sqrt(t) and a centre distance
+    below the larger radius, so each partner lies within ``radius / sqrt(t)`` of the other's centre."""
+    reach = circles[:, 2] / 2.0 / np.sqrt(iou_threshold)
+    near = cKDTree(circles[:, :2]).query_ball_point(circles[:, :2], reach + 1e-9)
+    i = np.repeat(np.arange(len(circles)), [len(x) for x in near])
+    j = np.fromiter(itertools.chain.from_iterable(near), dtype=int, count=len(i))
+    i, j = i[i != j], j[i != j]
+    keep = circle_iou(circles[i], circles[j]) >= iou_threshold
+    return i[keep], j[keep]
+
+
 def nms_groups(circles: np.ndarray, scores: np.ndarray, iou_threshold: float) -> list[np.ndarray]:
     """Greedy non-maximum suppression by circle IoU, highest score first.
 
     Returns one index array per kept circle: the kept index first, then the indices it suppressed
-    (IoU >= ``iou_threshold`` with it and not already taken), so callers can merge provenance.
+    (IoU >= ``iou_threshold`` with it and not already taken, in increasing index order), so callers can
+    merge provenance. The overlaps come from :func:`overlapping_pairs`; the Python loop only does the
+    greedy bookkeeping.
     """
     circles = np.asarray(circles, float).reshape(-1, 3)
     if not 0.0 < iou_threshold <= 1.0:
         raise ValueError(f"iou_threshold: expected a value in (0, 1], got {iou_threshold}")
-    if circles.shape[0] == 0:
+    n = circles.shape[0]
+    if n == 0:
         return []
-    tree = cKDTree(circles[:, :2])
-    taken = np.zeros(circles.shape[0], dtype=bool)
+    i, j = overlapping_pairs(circles, iou_threshold)
+    start = np.searchsorted(i, np.arange(n + 1))
+    taken = np.zeros(n, dtype=bool)
     groups = []
-    # IoU >= t needs a radius ratio >= sqrt(t) and a centre distance below the larger radius
-    reach = circles[:, 2] / 2.0 / np.sqrt(iou_threshold)
-    neighbours = tree.query_ball_point(circles[:, :2], reach + 1e-9)
-    for i in np.argsort(-np.asarray(scores, float), kind="stable"):
-        if taken[i]:
+    for k in np.argsort(-np.asarray(scores, float), kind="stable"):
+        if taken[k]:
             continue
-        near = np.asarray(neighbours[i], dtype=int)
-        near = near[~taken[near] & (near != i)]
-        members = near[circle_iou(circles[i], circles[near]) >= iou_threshold] if near.size else near
-        taken[i] = True
+        near = j[start[k]:start[k + 1]]
+        members = near[~taken[near]]
+        taken[k] = True
         taken[members] = True
-        groups.append(np.concatenate([[i], members]).astype(int))
+        groups.append(np.concatenate([[k], members]).astype(int))
     return groups

@@ -85,8 +85,10 @@ def evaluate_section(scenes: Iterable[Scene], method: str, name: str) -> dict:
     return summary
 
 
-#: speed variants: name -> (method, config); "fused" is the default of the CLI and the map pipeline
-SPEED_VARIANTS = {"fused": ("fused", DetectConfig()), "fused_no_flip": ("fused", DetectConfig(cnn_flip_tta=False)),
+#: speed variants: name -> (method, config); "fused" is the default of the CLI and the map pipeline,
+#: "fused_one_worker" the same on one thread (what the two-worker layout gains), "fused_no_flip" the fast setting
+SPEED_VARIANTS = {"fused": ("fused", DetectConfig()), "fused_one_worker": ("fused", DetectConfig(workers=1)),
+                  "fused_no_flip": ("fused", DetectConfig(cnn_flip_tta=False)),
                   "classical": ("classical", DetectConfig())}
 
 

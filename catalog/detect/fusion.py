@@ -12,6 +12,7 @@ Craters that one detector found alone must reach that detector's solo threshold.
 """
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -64,32 +65,54 @@ class FusionConfig:
 
 def _assign_groups(circles: np.ndarray, codes: np.ndarray, iou_threshold: float) -> np.ndarray:
     """Crater index of every detection: detector by detector (in ``codes`` order), each detection joins
-    the crater with the largest circle IoU with its first member, or starts a new crater."""
+    the crater with the largest circle IoU with its first member (the first such crater on ties), or starts a
+    new crater. Vectorised per detector: one k-d tree query and one IoU call over all candidate pairs."""
     group = np.full(len(circles), -1)
-    leaders: list[int] = []
+    leaders = np.zeros(0, dtype=int)
     for code in np.unique(codes):
         members = np.flatnonzero(codes == code)
-        if leaders:
-            lead = np.asarray(leaders)
-            tree = cKDTree(circles[lead, :2])
-            reach = (circles[members, 2] + circles[lead, 2].max()) / 2.0
-            for i, near in zip(members, tree.query_ball_point(circles[members, :2], reach)):
-                if near:
-                    iou = circle_iou(circles[i], circles[lead[near]])
-                    best = int(np.argmax(iou))
-                    if iou[best] >= iou_threshold:
-                        group[i] = group[lead[near[best]]]
+        if leaders.size:
+            tree = cKDTree(circles[leaders, :2])
+            reach = _join_reach(circles[members, 2], circles[leaders, 2].max(), iou_threshold)
+            near = tree.query_ball_point(circles[members, :2], reach)
+            m = np.repeat(members, [len(x) for x in near])
+            lead = np.fromiter(itertools.chain.from_iterable(near), dtype=int, count=len(m))  # positions in leaders
+            iou = circle_iou(circles[m], circles[leaders[lead]])
+            best = np.lexsort((lead, -iou, m))  # per member: largest IoU, then the earliest crater
+            first = best[np.r_[True, m[best][1:] != m[best][:-1]]] if best.size else best
+            join = first[iou[first] >= iou_threshold]
+            group[m[join]] = group[leaders[lead[join]]]
         new = members[group[members] < 0]
         group[new] = np.arange(len(leaders), len(leaders) + len(new))
-        leaders.extend(new.tolist())
+        leaders = np.concatenate([leaders, new])
     return group
 
 
-def _group_order(group: np.ndarray, codes: np.ndarray, sigma: np.ndarray, priority: tuple[str, ...]) -> np.ndarray:
-    """Members of ``group`` with the geometry donor first: priority detector, then smallest sigma."""
-    rank = np.array([priority.index(LABEL_ORDER[c]) if LABEL_ORDER[c] in priority else len(priority)
-                     for c in codes[group]])
-    return group[np.lexsort((sigma[group], rank))]
+def _join_reach(diameter: np.ndarray, max_leader_diameter: float, iou_threshold: float) -> np.ndarray:
+    """Centre distance (pixels) beyond which no crater's first member has circle IoU >= ``iou_threshold`` with
+    a detection of ``diameter``: overlapping circles are closer than the sum of their radii, and IoU >= t > 0
+    needs the partner's radius below radius / sqrt(t) (its area is at most the intersection / t)."""
+    reach = (diameter + max_leader_diameter) / 2.0
+    if iou_threshold > 0.0:
+        reach = np.minimum(reach, diameter / 2.0 * (1.0 + 1.0 / np.sqrt(iou_threshold)) + 1e-9)
+    return reach
+
+
+def _donor_first_order(crater: np.ndarray, codes: np.ndarray, sigma: np.ndarray, priority: tuple[str, ...]
+                       ) -> np.ndarray:
+    """Detections sorted by crater, each crater's geometry donor first: priority detector, then smallest
+    relative diameter ``sigma``, then input order."""
+    rank_of_code = np.array([priority.index(name) if name in priority else len(priority) for name in LABEL_ORDER])
+    return np.lexsort((sigma, rank_of_code[codes], crater))
+
+
+def _first_finite(values: np.ndarray, crater: np.ndarray, n_craters: int) -> np.ndarray:
+    """Per crater, the first finite entry of ``values`` (sorted by ``crater``), NaN where none is finite."""
+    out = np.full(n_craters, np.nan)
+    finite = np.isfinite(values)
+    seen, index = np.unique(crater[finite], return_index=True)
+    out[seen] = values[finite][index]
+    return out
 
 
 def _solo_floor(labels: pd.Series, ran: set[str], config: FusionConfig) -> np.ndarray:
@@ -122,31 +145,27 @@ def fuse(tables: dict[str, pd.DataFrame], config: FusionConfig = FusionConfig())
     codes = np.array([label_index[n] for n in all_det["detector"]])
     confidence = np.clip(all_det["confidence"].to_numpy(float), 0.0, 1.0)
     crater = _assign_groups(all_det[CIRCLE_COLUMNS].to_numpy(float), codes, config.iou)
-    order = np.argsort(crater, kind="stable")
-    groups = np.split(order, np.flatnonzero(np.diff(crater[order])) + 1)
+    n_craters = int(crater.max()) + 1
     diameter = all_det["image_diameter_px"].to_numpy(float)
     sigma = all_det.get("sigma_diameter_px", pd.Series(np.nan, index=all_det.index)).to_numpy(float) / diameter
     sigma = np.where(np.isfinite(sigma), sigma, config.default_sigma_diameter)
-    groups = [_group_order(g, codes, sigma, config.geometry_priority) for g in groups]
+    order = _donor_first_order(crater, codes, sigma, config.geometry_priority)
+    starts = np.searchsorted(crater[order], np.arange(n_craters))
+    first = order[starts]
     geometry = [c for c in GEOMETRY_COLUMNS if c in all_det.columns]
     extra = [c for c in all_det.columns if c not in geometry + ["confidence", "detector"]]
-    first = np.array([g[0] for g in groups], dtype=int)
     out = all_det.iloc[first][geometry].reset_index(drop=True)
-    fused_conf = np.empty(len(groups))
-    labels = []
-    extra_values = {c: all_det[c].to_numpy(float) for c in extra}
-    extra_out = {c: np.full(len(groups), np.nan) for c in extra}
-    for gi, group in enumerate(groups):
-        best = np.zeros(len(LABEL_ORDER))  # best confidence per detector (0 when absent)
-        np.maximum.at(best, codes[group], confidence[group])
-        fused_conf[gi] = 1.0 - np.prod(1.0 - best)
-        labels.append("+".join(LABEL_ORDER[i] for i in np.unique(codes[group])))
-        for c, values in extra_values.items():
-            finite = values[group][np.isfinite(values[group])]
-            if finite.size:
-                extra_out[c][gi] = finite[0]
+    best = np.zeros((n_craters, len(LABEL_ORDER)))  # best confidence per crater and detector (0 when absent)
+    np.maximum.at(best, (crater, codes), confidence)
+    fused_conf = 1.0 - np.prod(1.0 - best, axis=1)
+    present = np.zeros((n_craters, len(LABEL_ORDER)), dtype=bool)
+    present[crater, codes] = True
+    label_of = np.array(["+".join(n for n, on in zip(LABEL_ORDER, mask) if on)
+                         for mask in itertools.product((False, True), repeat=len(LABEL_ORDER))], dtype=object)
+    labels = label_of[present @ (1 << np.arange(len(LABEL_ORDER))[::-1])]
+    extra_out = {c: _first_finite(all_det[c].to_numpy(float)[order], crater[order], n_craters) for c in extra}
     out["confidence"] = fused_conf
-    out["detector"] = labels
+    out["detector"] = list(labels)
     out["geometry_source"] = [LABEL_ORDER[c] for c in codes[first]]
     for c in extra:
         out[c] = extra_out[c]

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import functools
 import logging
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -50,10 +50,14 @@ class DetectConfig:
     cnn_flip_tta: accuracy-vs-speed switch of the CNN: test-time augmentation over symmetries of the image
         (flips and transposes, ``InferenceConfig.tta_*`` of the weights) (True; on the NAC validation tiles fused
         F1 0.800 against 0.771 without, for ~6x the CNN time, see docs/benchmarks/detect_cnn.md).
-    cnn_threads: torch threads of the CNN (1: on this kind of machine a second torch thread mostly idles, and
-        the CNN runs beside the classical detectors instead, see ``cnn_beside_classical``).
-    cnn_beside_classical: run the CNN in a second thread while the classical detectors run (True); torch,
-        OpenCV and NumPy release the GIL, so on two cores the fused wall time approaches the slower of the two.
+    cnn_threads: torch threads of each CNN network pass (1: on this kind of machine a second torch thread
+        mostly idles; the cores are used by ``workers`` instead).
+    workers: threads of the detection (2, the cores of the machine it was tuned on): the classical detectors
+        are one task and every CNN network pass (one per inference tile and test-time symmetry) another, all
+        on one pool, so both cores stay busy until the last pass (torch, OpenCV and NumPy release the GIL);
+        the results do not depend on it (docs/benchmarks/detect_cnn.md, round 4).
+    cnn_beside_classical: queue the CNN passes behind the classical task, so they run beside it (True); False
+        runs the whole CNN first.
     cnn_candidate_confidence: the CNN reports detections from this calibrated confidence (0.2); those
         under ``fusion.cnn_solo_min_confidence`` survive only when a classical detector confirms them
         (tuned on NAC training tiles and sim seeds 100-102).
@@ -79,6 +83,7 @@ class DetectConfig:
     cnn_weights: Path | None = None
     cnn_flip_tta: bool = True
     cnn_threads: int = 1
+    workers: int = 2
     cnn_beside_classical: bool = True
     cnn_candidate_confidence: float = 0.2
     min_confidence: float = 0.0
@@ -108,8 +113,10 @@ def load_cnn(weights: Path | None = None, threads: int | None = None) -> tuple[o
     return None, reason
 
 
-def _run_cnn(image: np.ndarray, resolution_m: float, config: DetectConfig, required: bool) -> pd.DataFrame | None:
-    """CNN detections, or None when the CNN is unavailable and not ``required`` (ValueError when it is)."""
+def _run_cnn(image: np.ndarray, resolution_m: float, config: DetectConfig, required: bool,
+             executor: Executor | None = None) -> pd.DataFrame | None:
+    """CNN detections, its network passes run on ``executor`` (None: here), or None when the CNN is unavailable
+    and not ``required`` (ValueError when it is)."""
     detector, reason = load_cnn(config.cnn_weights, config.cnn_threads)
     if detector is None:
         if required:
@@ -117,7 +124,24 @@ def _run_cnn(image: np.ndarray, resolution_m: float, config: DetectConfig, requi
         return None
     detector.config = replace(detector.config, flip_tta=config.cnn_flip_tta,
                               min_confidence=config.cnn_candidate_confidence)
-    return detector.detect(image, resolution_m)
+    return detector.detect(image, resolution_m, executor=executor)
+
+
+def _detect_classical(image: np.ndarray | None, dem: np.ndarray | None, grid: PixelGrid,
+                      sun_azimuth_deg: float | None, sun_incidence_deg: float | None, config: DetectConfig
+                      ) -> tuple[dict[str, pd.DataFrame], float | None, float | None]:
+    """The classical detectors' tables ("shadow" on the image, "dem" on the DEM, for those given) and the sun
+    azimuth and incidence (degrees) the image detector used (the given ones without an image). One after the
+    other: the rim fits inside them are not thread-safe (they switch the global warning filters)."""
+    tables: dict[str, pd.DataFrame] = {}
+    azimuth, incidence = sun_azimuth_deg, sun_incidence_deg
+    if image is not None:
+        found = detect_image_craters(image, sun_azimuth_deg, sun_incidence_deg, config.image)
+        tables["shadow"] = found.craters
+        azimuth, incidence = found.sun_azimuth_deg, found.sun_incidence_deg
+    if dem is not None:
+        tables["dem"] = _detect_dem(dem, grid, config)
+    return tables, azimuth, incidence
 
 
 def _dem_height_px(dem: np.ndarray, grid: PixelGrid) -> tuple[np.ndarray, np.ndarray | None]:
@@ -174,7 +198,7 @@ def _measure_depths(fused: pd.DataFrame, dem: np.ndarray | None, image: np.ndarr
         from_shadow = shadow_depths(fused["image_diameter_px"].to_numpy(float),
                                     _shadow_lengths(fused, image, azimuth, config), incidence, incidence_known,
                                     config.measure)
-        measured = combine_depths(measured, from_shadow)
+        measured = combine_depths(measured, from_shadow, config.measure)
     return measured.depth_px, measured.sigma_px
 
 
@@ -238,19 +262,16 @@ def detect_craters(image: np.ndarray | None = None, dem: np.ndarray | None = Non
     if dem is not None and not np.isfinite(dem).any():
         raise ValueError("dem: no valid (finite) heights")
     image = None if image is None else np.asarray(image)
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        pending = None
-        if image is not None and method in ("fused", "cnn"):
-            pending = pool.submit(_run_cnn, image, grid.resolution_m, config, method == "cnn")
-            if not config.cnn_beside_classical:
-                pending.result()
-        if image is not None and method in ("fused", "classical"):
-            found = detect_image_craters(image, sun_azimuth_deg, sun_incidence_deg, config.image)
-            tables["shadow"] = found.craters
-            azimuth, incidence = found.sun_azimuth_deg, found.sun_incidence_deg
-        if dem is not None and method in ("fused", "classical"):
-            tables["dem"] = _detect_dem(dem, grid, config)
-        cnn = pending.result() if pending is not None else None
+    run_cnn = image is not None and method in ("fused", "cnn")
+    with ThreadPoolExecutor(max_workers=config.workers) as pool:
+        cnn = _run_cnn(image, grid.resolution_m, config, method == "cnn", pool) \
+            if run_cnn and not config.cnn_beside_classical else None
+        classical = pool.submit(_detect_classical, image, dem, grid, sun_azimuth_deg, sun_incidence_deg, config) \
+            if method in ("fused", "classical") else None
+        if run_cnn and config.cnn_beside_classical:  # its network passes queue behind the classical task
+            cnn = _run_cnn(image, grid.resolution_m, config, method == "cnn", pool)
+        if classical is not None:
+            tables, azimuth, incidence = classical.result()
     if cnn is not None:
         tables = {"cnn": cnn, **tables}
     fused = fuse(tables, config.fusion)

@@ -4,6 +4,10 @@ from __future__ import annotations
 import functools
 import json
 import logging
+import threading
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import Executor, Future
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
@@ -47,8 +51,11 @@ class InferenceConfig:
         the sizes of large craters of the 4-flip default; 8 there moved a 40 px bowl's size from 53 to 55 px).
     bfloat16: run the convolutions in bfloat16 (autocast) when the CPU computes it natively
         (AVX512-BF16 / AMX; float32 otherwise) (True; ~2x faster, scores change by < 0.01).
-    tile_px, margin_px: tiled inference on each level: core tile side and context margin (>= half
-        the 139 px receptive field), level pixels (1024, 96).
+    tile_px, margin_px: tiled inference on each level: core tile height (and width, see ``tile_width_px``)
+        and context margin (>= half the 139 px receptive field), level pixels (1024, 96).
+    tile_width_px: core tile width, level pixels (2048): levels up to this wide are cut into full-width strips
+        ``tile_px`` high. On the 2-core Xeon (AVX-512, float32) the two 2000 x 1120 strips of a 2000^2 level cost
+        17 % less than its four ~1100^2 squares (less margin overlap; the wider maps cost little in cache).
     """
 
     levels: int = 4
@@ -65,6 +72,7 @@ class InferenceConfig:
     bfloat16: bool = True
     tile_px: int = 1024
     margin_px: int = 96
+    tile_width_px: int = 2048
 
     def __post_init__(self) -> None:
         for name in ("tta_symmetries", "tta_coarse_symmetries"):
@@ -85,6 +93,40 @@ def native_bfloat16() -> bool:
     Uses torch's (private) CPU-feature probes; False when this torch build lacks them."""
     probes = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
     return any(getattr(torch.cpu, name, lambda: False)() for name in probes)
+
+
+@dataclass(frozen=True)
+class Tile:
+    """One inference tile of a pyramid level, level pixels: core origin ``y0, x0`` (the core is ``tile_px`` high
+    and ``tile_width_px`` wide, clipped by the level), crop ``[ya, yb) x [xa, xb)`` = core plus context margin."""
+
+    y0: int
+    x0: int
+    ya: int
+    xa: int
+    yb: int
+    xb: int
+
+
+_THREAD_STATE = threading.local()
+
+
+def _pin_torch_threads(threads: int | None, force: bool = False) -> None:
+    """Give the calling thread ``threads`` torch (OpenMP) threads (None: leave torch's default), once per thread
+    unless ``force``.
+
+    OpenMP's team size is per calling thread: a worker thread that never set it runs every convolution on a
+    team of all cores (oneDNN), so two workers on two cores ran four busy threads."""
+    if threads is not None and (force or getattr(_THREAD_STATE, "threads", None) != threads):
+        torch.set_num_threads(threads)
+        _THREAD_STATE.threads = threads
+
+
+def _run_now(fn: Callable, *args: object) -> Future:
+    """``fn(*args)`` run at once, as a completed Future (the executor-less path of :meth:`CnnDetector.detect`)."""
+    future: Future = Future()
+    future.set_result(fn(*args))
+    return future
 
 
 def _pad_to(image: np.ndarray, multiple: int) -> np.ndarray:
@@ -109,10 +151,10 @@ class CnnDetector:
     def __init__(self, weights: str | Path, device: str = "cpu", threads: int | None = None,
                  config: InferenceConfig | None = None) -> None:
         state, bundle = load_bundle(weights)
-        if threads is not None:
-            if threads < 1:
-                raise ValueError(f"threads: must be >= 1, got {threads}")
-            torch.set_num_threads(threads)
+        if threads is not None and threads < 1:
+            raise ValueError(f"threads: must be >= 1, got {threads}")
+        self.threads = threads
+        _pin_torch_threads(threads, force=True)
         self.device = torch.device(device)
         self.model_config = ModelConfig.from_dict(bundle["model"])
         known = {f.name for f in fields(InferenceConfig)}
@@ -129,42 +171,82 @@ class CnnDetector:
             return self.net(batch.to(self.device)).float().cpu()
 
     @torch.inference_mode()
-    def _forward(self, image: np.ndarray, symmetries: tuple[Symmetry, ...]) -> torch.Tensor:
-        """Network output (4, G, G) for one padded crop, averaged over ``symmetries``.
+    def _pass(self, crop: torch.Tensor, sym: Symmetry) -> torch.Tensor:
+        """Network output (4, G, G') of one padded crop (1, 1, H, W) under ``sym``, in the crop's frame.
 
         One network call per symmetry: on this CPU a batch of four crops costs more per pixel than four
         single crops (its activations overflow the cache)."""
-        x = torch.from_numpy(_pad_to(image, _ALIGN))[None, None]
-        total = None
-        for sym in symmetries:
-            out = sym.undo(self._run_net(sym.apply(x))[0])
-            total = out if total is None else total.add_(out)
-        return total / len(symmetries)
+        _pin_torch_threads(self.threads)
+        return sym.undo(self._run_net(sym.apply(crop))[0])
 
-    def _detect_level(self, level: np.ndarray, symmetries: tuple[Symmetry, ...]) -> np.ndarray:
-        """Raw circles (k, 4) on one normalised pyramid level, tiled so memory stays bounded."""
-        cfg, stride = self.config, self.model_config.stride
-        h, w = level.shape
-        found = []
-        for y0 in range(0, h, cfg.tile_px):
-            for x0 in range(0, w, cfg.tile_px):
-                ya, xa = max(0, y0 - cfg.margin_px), max(0, x0 - cfg.margin_px)
-                yb, xb = min(h, y0 + cfg.tile_px + cfg.margin_px), min(w, x0 + cfg.tile_px + cfg.margin_px)
-                peaks = decode_peaks(self._forward(level[ya:yb, xa:xb], symmetries), stride, cfg.min_score)
-                peaks[:, 0] += xa
-                peaks[:, 1] += ya
-                core = ((peaks[:, 0] >= x0 - 0.5) & (peaks[:, 0] < x0 + cfg.tile_px - 0.5)
-                        & (peaks[:, 1] >= y0 - 0.5) & (peaks[:, 1] < y0 + cfg.tile_px - 0.5))
-                found.append(peaks[core])
-        return np.concatenate(found) if found else np.zeros((0, 4))
+    def _tiles(self, shape: tuple[int, int]) -> list[Tile]:
+        """Tiles covering a level of ``shape`` (level pixels): ``tile_px`` x ``tile_width_px`` cores with
+        ``margin_px`` context."""
+        cfg = self.config
+        h, w = shape
+        return [Tile(y0, x0, max(0, y0 - cfg.margin_px), max(0, x0 - cfg.margin_px),
+                     min(h, y0 + cfg.tile_px + cfg.margin_px), min(w, x0 + cfg.tile_width_px + cfg.margin_px))
+                for y0 in range(0, h, cfg.tile_px) for x0 in range(0, w, cfg.tile_width_px)]
 
-    def detect(self, image: np.ndarray, resolution_m: float) -> pd.DataFrame:
+    @torch.inference_mode()
+    def _tile_peaks(self, tile: Tile, outputs: list[Future]) -> np.ndarray:
+        """Raw circles (k, 4) of one tile, in level pixels, from its per-symmetry outputs averaged in order."""
+        cfg = self.config
+        total = outputs[0].result()
+        for out in outputs[1:]:
+            total.add_(out.result())
+        peaks = decode_peaks(total / len(outputs), self.model_config.stride, cfg.min_score)
+        peaks[:, 0] += tile.xa
+        peaks[:, 1] += tile.ya
+        core = ((peaks[:, 0] >= tile.x0 - 0.5) & (peaks[:, 0] < tile.x0 + cfg.tile_width_px - 0.5)
+                & (peaks[:, 1] >= tile.y0 - 0.5) & (peaks[:, 1] < tile.y0 + cfg.tile_px - 0.5))
+        return peaks[core]
+
+    def _raw_circles(self, levels: Iterable[np.ndarray], executor: Executor | None) -> list[np.ndarray]:
+        """Raw circles (k, 4) per normalised pyramid level (level pixels).
+
+        Every network pass (one tile under one symmetry) is a task of ``executor`` (run here when None); one
+        tile is queued ahead of the one being averaged, so the workers never wait for the caller, and memory
+        stays bounded by two tiles' outputs."""
+        submit = executor.submit if executor is not None else _run_now
+        found: list[list[np.ndarray]] = []
+        pending: deque = deque()
+        for k, level in enumerate(levels):
+            found.append([])
+            symmetries = self.config.level_symmetries(k)
+            for tile in self._tiles(level.shape):
+                crop = torch.from_numpy(_pad_to(level[tile.ya:tile.yb, tile.xa:tile.xb], _ALIGN))[None, None]
+                pending.append((k, tile, [submit(self._pass, crop, sym) for sym in symmetries]))
+                if len(pending) > 1:
+                    k_done, *done = pending.popleft()
+                    found[k_done].append(self._tile_peaks(*done))
+        for k_done, *done in pending:
+            found[k_done].append(self._tile_peaks(*done))
+        return [np.concatenate(f) if f else np.zeros((0, 4)) for f in found]
+
+    def _pyramid(self, image: np.ndarray) -> Iterator[np.ndarray]:
+        """Normalised pyramid levels (2x box downsamples of ``image``), at most ``config.levels``, built one at a
+        time (the workers start on a level while the next one is built)."""
+        level = image
+        for k in range(self.config.levels):
+            if k:
+                h, w = level.shape
+                level = downsample(level[: h // 2 * 2, : w // 2 * 2], 2)
+                if min(level.shape) < _ALIGN:
+                    return
+            yield normalize(level)
+
+    def detect(self, image: np.ndarray, resolution_m: float, executor: Executor | None = None) -> pd.DataFrame:
         """Craters in a single-band ``image`` (uint8/uint16/float, any size; NaN = no data).
 
         ``resolution_m`` (m/px) is checked but does not rescale anything: the network works in pixels
         and was trained over 0.25-2 m/px. Returns a DataFrame with ``image_col_px, image_row_px``
         (centre, pixel-index frame of ``image``: pixel i spans [i - 0.5, i + 0.5]), ``image_diameter_px``
         and ``confidence`` (calibrated probability of a true crater), sorted by confidence.
+
+        ``executor``: where the network passes (one per tile and test-time symmetry) run, e.g. a thread pool
+        shared with other detectors (torch releases the GIL; give each worker one torch thread); None = here,
+        one after the other. The result does not depend on it.
         """
         if not (np.isfinite(resolution_m) and resolution_m > 0):
             raise ValueError(f"resolution_m: must be a positive number of metres per pixel, got {resolution_m}")
@@ -179,15 +261,8 @@ class CnnDetector:
             raw = np.where(valid, raw, np.float32(np.median(raw[valid])))
         cfg = self.config
         circles = []
-        level = raw
-        for k in range(cfg.levels):
+        for k, peaks in enumerate(self._raw_circles(self._pyramid(raw), executor)):
             factor = 2 ** k
-            if k:
-                h, w = level.shape
-                level = downsample(level[: h // 2 * 2, : w // 2 * 2], 2)
-                if min(level.shape) < _ALIGN:
-                    break
-            peaks = self._detect_level(normalize(level), cfg.level_symmetries(k))
             d_min = cfg.min_diameter_px / factor if k == 0 else cfg.coarse_d_min_px
             peaks = peaks[(peaks[:, 2] >= d_min) & (peaks[:, 2] <= cfg.level_d_max_px)]
             peaks[:, :2] = level_to_input_px(peaks[:, :2], factor)

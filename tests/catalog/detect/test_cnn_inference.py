@@ -1,9 +1,11 @@
 """CPU inference graph equals the trained network; test-time symmetries are undone exactly."""
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 
@@ -88,6 +90,27 @@ def test_level_symmetries_follow_the_config() -> None:
         InferenceConfig(tta_symmetries=3)
     with pytest.raises(ValueError, match="^tta_coarse_symmetries"):
         InferenceConfig(tta_coarse_symmetries=0)
+
+
+@pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="no committed weights (run `make train`)")
+def test_tile_layout_and_thread_pool_do_not_change_the_detections() -> None:
+    """Strips or squares, passes here or on a 2-thread pool: the same circles (the margin covers the receptive
+    field and the tiles stay on the 16 px grid), and the image needs several tiles of each layout."""
+    from catalog.detect.cnn.synthetic import render_sample
+
+    image = render_sample(seed=7).image[:320, :288]
+    detector = CnnDetector(weights=DEFAULT_WEIGHTS, threads=1)
+    base = replace(detector.config, flip_tta=True, tta_symmetries=2, tta_coarse_symmetries=1, bfloat16=False,
+                   tile_px=128, margin_px=96, min_confidence=0.2)
+    detector.config = replace(base, tile_width_px=128)
+    squares = detector.detect(image, 0.5)
+    detector.config = replace(base, tile_width_px=512)
+    strips = detector.detect(image, 0.5)
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        pooled = detector.detect(image, 0.5, executor=pool)
+    assert len(squares) >= 5
+    pd.testing.assert_frame_equal(strips, pooled)
+    np.testing.assert_allclose(squares.to_numpy(), strips.to_numpy(), atol=1e-4)
 
 
 @pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="no committed weights (run `make train`)")

@@ -8,7 +8,7 @@ from affine import Affine
 from rasterio.transform import from_origin
 
 from catalog.crs import MOON_RADIUS_M, site_crs
-from catalog.detect.circles import circle_iou, nms_groups
+from catalog.detect.circles import circle_iou, nms_groups, overlapping_pairs
 from catalog.detect.fusion import FusionConfig, fuse
 from catalog.detect.grid import PixelGrid
 
@@ -28,6 +28,35 @@ def test_nms_groups_keeps_best_and_lists_members():
     groups = nms_groups(circles, np.array([0.5, 0.9, 0.7, 0.8]), 0.5)
     assert [g[0] for g in groups] == [1, 3, 2]
     assert sorted(groups[0].tolist()) == [0, 1]  # the 30 px circle overlaps them with IoU ~0.11 only
+
+
+def test_overlapping_pairs_finds_every_pair_a_brute_force_search_finds():
+    rng = np.random.default_rng(3)
+    circles = np.column_stack([rng.uniform(0, 100, 300), rng.uniform(0, 100, 300), rng.lognormal(2.5, 0.7, 300)])
+    iou = circle_iou(circles[:, None, :], circles[None, :, :])
+    for threshold in (0.3, 0.6):
+        i, j = overlapping_pairs(circles, threshold)
+        want_i, want_j = np.nonzero((iou >= threshold) & ~np.eye(len(circles), dtype=bool))
+        assert len(want_i) > 20
+        np.testing.assert_array_equal(i, want_i)
+        np.testing.assert_array_equal(j, want_j)
+
+
+def test_fusion_joins_the_crater_of_largest_iou_even_beyond_the_larger_radius():
+    """Equal circles 1.05 radii apart (IoU 0.22) fuse from iou 0.2 down; a circle overlapping two craters (IoU
+    0.13 and 0.18) joins the one it overlaps most; a huge crater elsewhere changes nothing."""
+    shadow = pd.DataFrame({"image_col_px": [0.0, 30.0, 500.0], "image_row_px": [0.0, 0.0, 500.0],
+                           "image_diameter_px": [20.0, 20.0, 600.0], "confidence": [0.9, 0.9, 0.9]})
+    dem = pd.DataFrame({"image_col_px": [10.5, 16.0], "image_row_px": [0.0, 0.0], "image_diameter_px": [20.0, 30.0],
+                        "confidence": [0.8, 0.8]})
+    iou = circle_iou(shadow.to_numpy(float)[:2, None, :3], dem.to_numpy(float)[None, :, :3])
+    assert 0.2 < iou[0, 0] < 0.25 and 0.1 < iou[0, 1] < iou[1, 1] < 0.2
+    out = fuse({"shadow": shadow, "dem": dem}, FusionConfig(iou=0.1))
+    assert sorted(out["detector"]) == ["shadow", "shadow+dem", "shadow+dem"]
+    merged = out[out["detector"] == "shadow+dem"].sort_values("image_col_px")
+    np.testing.assert_allclose(merged["image_col_px"], [0.0, 30.0])  # 10.5 joined the first, 16 the second
+    assert len(fuse({"shadow": shadow, "dem": dem}, FusionConfig(iou=0.2))) == 4  # only 10.5 joins
+    assert len(fuse({"shadow": shadow, "dem": dem}, FusionConfig(iou=0.3))) == 5
 
 
 def test_grid_equirectangular_and_site():

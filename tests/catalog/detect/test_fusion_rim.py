@@ -67,3 +67,13 @@ def test_detect_refines_fused_circles_only_with_the_sun_given():
         best = found.iloc[np.argmin(np.hypot(found.image_col_px - col, found.image_row_px - row))]
         return abs(best.image_diameter_px / d_px - 1.0)
     assert error(given) < 0.5 * error(unrefined)
+
+
+@pytest.mark.parametrize("beside", [True, False])
+def test_detect_gives_the_same_craters_on_one_worker_or_two(beside: bool):
+    image, *_ = _one_crater_image(20.0, 0.2, 135.0, 65.0)
+    sun = {"sun_azimuth_deg": 135.0, "sun_incidence_deg": 65.0}
+    two = detect_craters(image=image, resolution_m=RES, config=DetectConfig(cnn_beside_classical=beside), **sun)
+    one = detect_craters(image=image, resolution_m=RES, config=DetectConfig(workers=1), **sun)
+    assert len(two) >= 1
+    pd.testing.assert_frame_equal(one, two)
