@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from onboard.detect.depression import DepressionConfig, find_depressions
+from onboard.detect.depression import Candidate, DepressionConfig, find_depressions
 from onboard.detect.freespace import FreeSpaceConfig, free_space_samples
 from onboard.detect.ground import GroundConfig, GroundModel, fit_ground
 from onboard.detect.rim_fit import RimFit, RimFitConfig, fit_craters
@@ -79,7 +79,12 @@ def validate_points(points: np.ndarray, name: str = "points") -> np.ndarray:
     if pts.ndim != 2 or pts.shape[1] < 3:
         raise ValueError(f"{name}: expected an (N, 3) array of x_forward, y_left, z_up metres, got shape {pts.shape}")
     pts = pts[:, :3]
-    return pts[np.all(np.isfinite(pts), axis=1)]
+    return pts[finite_rows(pts)] if not np.isfinite(pts).all() else pts
+
+
+def finite_rows(a: np.ndarray) -> np.ndarray:
+    """Bool mask of the rows of the 2-D array ``a`` whose entries are all finite."""
+    return np.all(np.isfinite(a), axis=1)
 
 
 def plausible(fit: RimFit, config: CloudDetectorConfig, sensor_xy: tuple[float, float],
@@ -128,6 +133,22 @@ def suppress_overlaps(fits: list[RimFit], factor: float, keep: list[RimFit] | No
     return accepted[n_keep:]
 
 
+def first_per_cell(cell: np.ndarray) -> np.ndarray:
+    """Ascending indices of the first row of each distinct row of the (N, 3) integer array ``cell`` (as
+    ``np.unique(..., return_index=True)`` gives them, sorted), i.e. the points kept by thinning."""
+    if not len(cell):
+        return np.zeros(0, dtype=np.int64)
+    key = cell[:, 0] * 1_000_003 + cell[:, 1] * 1009 + cell[:, 2]
+    key = key - key.min()
+    n = len(key)
+    if int(key.max()) >= np.iinfo(np.int64).max // n:       # cannot pack (key, index) into one int64
+        return np.sort(np.unique(key, return_index=True)[1])
+    packed = np.sort(key * n + np.arange(n))                # sorted by cell, then by index within a cell
+    cells = packed // n
+    starts = np.concatenate([[True], cells[1:] != cells[:-1]])
+    return np.sort(packed[starts] % n)
+
+
 @dataclass(frozen=True)
 class PreparedCloud:
     """A point cloud cropped to the detection range with its ground model: rover-frame ``x, y`` (m), heights
@@ -153,11 +174,12 @@ def prepare_cloud(points: np.ndarray, sigma: np.ndarray, config: CloudDetectorCo
     pts = np.asarray(points, float).reshape(-1, 3)
     sig = np.broadcast_to(np.asarray(sigma, float), (len(pts),))
     rng = np.hypot(pts[:, 0] - sensor[0], pts[:, 1] - sensor[1])
-    keep = np.all(np.isfinite(pts), axis=1) & np.isfinite(sig) & (rng <= config.max_range_m)
+    keep = rng <= config.max_range_m
+    if not (np.isfinite(pts).all() and np.isfinite(sig).all()):
+        keep &= finite_rows(pts) & np.isfinite(sig)
     pts, sig = pts[keep], sig[keep]
-    cell = np.floor(pts / config.thin_cell_m).astype(np.int64)
-    _, first = np.unique(cell[:, 0] * 1_000_003 + cell[:, 1] * 1009 + cell[:, 2], return_index=True)
-    pts, sig = pts[np.sort(first)], sig[np.sort(first)]
+    first = first_per_cell(np.floor(pts / config.thin_cell_m).astype(np.int64))
+    pts, sig = pts[first], sig[first]
     if len(pts) < config.min_points:
         empty = np.zeros(0)
         return PreparedCloud(empty, empty, empty, empty, np.zeros(0, bool), None, None)
@@ -171,28 +193,37 @@ def prepare_cloud(points: np.ndarray, sigma: np.ndarray, config: CloudDetectorCo
                          cKDTree(np.column_stack([x, y])))
 
 
-def search_craters(cloud: PreparedCloud, config: CloudDetectorConfig, sensor_xy: tuple[float, float] = (0.0, 0.0),
-                   exclude: list[RimFit] | None = None) -> list[RimFit]:
-    """Blind search: segment depressions in ``cloud`` and fit a crater to each; returns the accepted fits.
-
-    Candidates inside one of ``exclude`` (craters already explained, e.g. by prior-guided fits) are not fitted,
-    and fits overlapping one of them are dropped.
-    """
+def blind_starts(cloud: PreparedCloud, config: CloudDetectorConfig, sensor_xy: tuple[float, float] = (0.0, 0.0)
+                 ) -> tuple[list[Candidate], np.ndarray, np.ndarray]:
+    """Depression candidates of ``cloud`` and their fit starts: (candidates, starts (2k, 3: cx, cy, R; m, rover
+    frame), radius bounds (2,), m). Two starts per candidate: the blob centre, and one shifted towards the sensor
+    (``far_wall_shift``; the far-wall blob of a crater seen from outside lies beyond its centre)."""
+    bounds = np.array([0.5 * config.min_diameter_m, 0.5 * config.max_diameter_m])
     if len(cloud.x) == 0:
-        return []
-    bounds = (0.5 * config.min_diameter_m, 0.5 * config.max_diameter_m)
-    explained = exclude or []
-    cands = [c for c in find_depressions(cloud.x, cloud.y, cloud.dz, config.depression, sensor_xy)
-             if not any(np.hypot(c.cx - e.cx, c.cy - e.cy) < e.radius for e in explained)]
-    # two starts per candidate: the blob centre, and one shifted towards the sensor (the far-wall blob of a crater
-    # seen from outside lies beyond its centre); the better plausible fit of the two is kept
+        return [], np.zeros((0, 3)), bounds
+    cands = find_depressions(cloud.x, cloud.y, cloud.dz, config.depression, sensor_xy)
     inits = [start for c in cands for start in
              ((c.cx, c.cy, c.radius), (c.cx - config.far_wall_shift * c.radius * c.view_dir[0],
                                        c.cy - config.far_wall_shift * c.radius * c.view_dir[1], 1.2 * c.radius))]
-    results = fit_craters(cloud.x, cloud.y, cloud.dz, cloud.sigma, cloud.bound, np.asarray(inits, float).reshape(-1, 3),
-                          np.asarray(bounds), config.rim, cloud.tree)
+    return cands, np.asarray(inits, float).reshape(-1, 3), bounds
+
+
+def explained(cands: list[Candidate], exclude: list[RimFit] | None) -> np.ndarray:
+    """Bool per candidate: whether its centre lies inside the rim of one of the fits ``exclude``."""
+    return np.array([any(np.hypot(c.cx - e.cx, c.cy - e.cy) < e.radius for e in exclude or []) for c in cands],
+                    dtype=bool)
+
+
+def select_blind(cands: list[Candidate], results: list[RimFit | None], config: CloudDetectorConfig,
+                 sensor_xy: tuple[float, float] = (0.0, 0.0), exclude: list[RimFit] | None = None) -> list[RimFit]:
+    """The accepted blind finds from the fits ``results`` of ``blind_starts`` (two per candidate): per candidate
+    the better plausible fit of its two starts if it clears the blind depth / D floors, then non-maximum
+    suppression. Candidates inside one of ``exclude`` (craters already explained, e.g. by prior-guided fits) are
+    dropped, and so are fits overlapping one of them."""
     fits: list[RimFit] = []
-    for pair in zip(results[0::2], results[1::2]):
+    for pair, done in zip(zip(results[0::2], results[1::2]), explained(cands, exclude)):
+        if done:
+            continue
         ok = [f for f in pair if f is not None and plausible(f, config, sensor_xy)]
         best = max(ok, key=lambda f: f.score, default=None)
         if best is not None and blind_accept(best, config, sensor_xy):
@@ -200,3 +231,24 @@ def search_craters(cloud: PreparedCloud, config: CloudDetectorConfig, sensor_xy:
     accepted = suppress_overlaps(fits, config.nms_factor, keep=exclude)
     log.debug("blind search: %d candidates fitted, %d accepted", len(fits), len(accepted))
     return accepted
+
+
+def fit_starts(cloud: PreparedCloud, inits: np.ndarray, bounds: np.ndarray, config: CloudDetectorConfig
+               ) -> list[RimFit | None]:
+    """``rim_fit.fit_craters`` of the starts ``inits`` (k, 3; m, rover frame) with radius ``bounds`` ((k, 2) or
+    (2,), m) on ``cloud``."""
+    return fit_craters(cloud.x, cloud.y, cloud.dz, cloud.sigma, cloud.bound, inits, bounds, config.rim, cloud.tree)
+
+
+def search_craters(cloud: PreparedCloud, config: CloudDetectorConfig, sensor_xy: tuple[float, float] = (0.0, 0.0),
+                   exclude: list[RimFit] | None = None) -> list[RimFit]:
+    """Blind search: segment depressions in ``cloud`` and fit a crater to each; returns the accepted fits.
+
+    Candidates inside one of ``exclude`` (craters already explained, e.g. by prior-guided fits) are not fitted,
+    and fits overlapping one of them are dropped.
+    """
+    cands, inits, bounds = blind_starts(cloud, config, sensor_xy)
+    free = ~explained(cands, exclude)
+    cands = [c for c, f in zip(cands, free) if f]
+    results = fit_starts(cloud, inits[np.repeat(free, 2)], bounds, config) if len(cands) else []
+    return select_blind(cands, results, config, sensor_xy, exclude)

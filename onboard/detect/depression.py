@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from onboard.detect.smoothing import gaussian_smooth
+
 
 @dataclass(frozen=True)
 class DepressionConfig:
@@ -66,18 +68,18 @@ def find_depressions(x: np.ndarray, y: np.ndarray, dz: np.ndarray,
     ii = np.floor((x - x0) / c).astype(int)
     jj = np.floor((y - y0) / c).astype(int)
     shape = (ii.max() + 1 + int(pad / c), jj.max() + 1 + int(pad / c))
-    count = np.zeros(shape)
-    depress = np.zeros(shape)
-    np.add.at(count, (ii, jj), 1.0)
-    np.add.at(depress, (ii, jj), np.minimum(dz, 0.0))
+    flat = ii * shape[1] + jj
+    maps = np.stack([np.bincount(flat, minlength=shape[0] * shape[1]),                       # points per cell
+                     np.bincount(flat, np.minimum(dz, 0.0), shape[0] * shape[1])], -1)    # summed depression
+    maps = maps.reshape(shape + (2,)).astype(np.float32)     # float32 maps: twice as fast to smooth
     found: list[Candidate] = []
     for s in config.scales_m:
         sig = s / c
-        w_in, d_in = (ndimage.gaussian_filter(a, sig, mode="constant") for a in (count, depress))
+        w_in, d_in = np.moveaxis(gaussian_smooth(maps, sig), -1, 0)
         support = w_in * 2.0 * np.pi * sig ** 2
         contrast = -d_in / np.maximum(w_in, 1e-9)
         if config.surround_weight > 0:
-            w_out, d_out = (ndimage.gaussian_filter(a, 2.0 * sig, mode="constant") for a in (count, depress))
+            w_out, d_out = np.moveaxis(gaussian_smooth(maps, 2.0 * sig), -1, 0)
             contrast += config.surround_weight * d_out / np.maximum(w_out, 1e-9)
         contrast[support < config.min_support] = 0.0
         peak = (contrast == ndimage.maximum_filter(contrast, size=3)) & (contrast >= config.min_contrast_m)

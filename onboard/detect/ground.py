@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from onboard.detect.smoothing import gaussian_smooth
+
 
 @dataclass(frozen=True)
 class GroundConfig:
@@ -81,13 +83,9 @@ def _local_planes(xc: np.ndarray, yc: np.ndarray, z: np.ndarray, w: np.ndarray,
                   sigma_cells: float, ridge: float) -> tuple[np.ndarray, np.ndarray]:
     """Gaussian-windowed weighted plane fit around every cell; returns (height at cell centre, support)."""
     zf = np.where(w > 0, z, 0.0)
-
-    def smooth(a: np.ndarray) -> np.ndarray:
-        return ndimage.gaussian_filter(a, sigma_cells, mode="constant", cval=0.0, truncate=3.0)
-
-    s0, sx, sy = smooth(w), smooth(w * xc), smooth(w * yc)
-    sxx, sxy, syy = smooth(w * xc * xc), smooth(w * xc * yc), smooth(w * yc * yc)
-    sz, sxz, syz = smooth(w * zf), smooth(w * xc * zf), smooth(w * yc * zf)
+    wz = w * zf
+    moments = np.stack([w, w * xc, w * yc, w * xc * xc, w * xc * yc, w * yc * yc, wz, xc * wz, yc * wz], -1)
+    s0, sx, sy, sxx, sxy, syy, sz, sxz, syz = np.moveaxis(gaussian_smooth(moments, sigma_cells, truncate=3.0), -1, 0)
     # Moments in coordinates centred on each cell (u = x - xc, v = y - yc).
     su, sv = sx - xc * s0, sy - yc * s0
     suu = sxx - 2 * xc * sx + xc * xc * s0
@@ -95,15 +93,22 @@ def _local_planes(xc: np.ndarray, yc: np.ndarray, z: np.ndarray, w: np.ndarray,
     suv = sxy - xc * sy - yc * sx + xc * yc * s0
     suz, svz = sxz - xc * sz, syz - yc * sz
     reg = ridge * s0
-    a = np.stack([np.stack([s0, su, sv], -1),
-                  np.stack([su, suu + reg, suv], -1),
-                  np.stack([sv, suv, svv + reg], -1)], -2)
-    b = np.stack([sz, suz, svz], -1)
     ok = s0 > 1e-9
     height = np.full(s0.shape, np.nan)
-    a_ok = a[ok] + 1e-9 * np.eye(3)
-    height[ok] = np.linalg.solve(a_ok, b[ok][..., None])[..., 0, 0]
+    height[ok] = _plane_offset(s0[ok], su[ok], sv[ok], suu[ok] + reg[ok], suv[ok], svv[ok] + reg[ok],
+                               sz[ok], suz[ok], svz[ok])
     return height, s0
+
+
+def _plane_offset(a00: np.ndarray, a01: np.ndarray, a02: np.ndarray, a11: np.ndarray, a12: np.ndarray,
+                  a22: np.ndarray, b0: np.ndarray, b1: np.ndarray, b2: np.ndarray, eps: float = 1e-9) -> np.ndarray:
+    """First unknown (the plane's height at the cell) of the symmetric 3 x 3 systems (A + eps I) x = b, one per
+    element, by Cramer's rule (the normal equations are ridge-regularised, hence well conditioned)."""
+    a00, a11, a22 = a00 + eps, a11 + eps, a22 + eps
+    c0 = a11 * a22 - a12 * a12
+    det = a00 * c0 - a01 * (a01 * a22 - a12 * a02) + a02 * (a01 * a12 - a11 * a02)
+    num = b0 * c0 - a01 * (b1 * a22 - a12 * b2) + a02 * (b1 * a12 - a11 * b2)
+    return num / det
 
 
 def fit_ground(points: np.ndarray, config: GroundConfig = GroundConfig(),

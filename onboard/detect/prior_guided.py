@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from onboard.crater_map import CraterMap
-from onboard.detect.cloud import (CloudDetectorConfig, PreparedCloud, fits_to_detections, plausible,
-                                  search_craters, suppress_overlaps)
-from onboard.detect.rim_fit import RimFit, fit_craters
+from onboard.detect.cloud import (CloudDetectorConfig, PreparedCloud, blind_starts, fit_starts, fits_to_detections,
+                                  plausible, search_craters, select_blind, suppress_overlaps)
+from onboard.detect.rim_fit import RimFit
 from onboard.detect.types import CraterDetections
 from onboard.geometry import Pose, map_to_rover, wrap_angle
 
@@ -92,31 +92,54 @@ def _compatible(fit: RimFit, prior: CatalogPrior, i: int, px: float, py: float, 
                 and np.hypot(fit.cx - px, fit.cy - py) <= _gate(prior, i, guide))
 
 
-def guided_fits(cloud: PreparedCloud, prior: CatalogPrior, fov: FieldOfView, config: CloudDetectorConfig,
-                guide: PriorGuidedConfig = PriorGuidedConfig()) -> tuple[list[RimFit], list[int]]:
-    """Fits of the predicted catalog craters that the cloud confirms, and their catalog ids.
+@dataclass(frozen=True)
+class GuidedStarts:
+    """The predicted catalog craters to fit: indices into the catalog, rover-frame predicted centres (k, 2, m),
+    fit starts (k, 3: cx, cy, catalog R; m) and radius bounds (k, 2, m)."""
 
-    Overlapping fits are suppressed with the nested rule (``suppress_overlaps(nested=True)``): catalog craters
-    nest, and a 5 m crater on a 15 m crater's wall is a crater of its own, not a partial fit of its neighbour."""
-    if len(cloud.x) == 0 or len(prior.cmap) == 0:
-        return [], []
+    idx: np.ndarray
+    xy: np.ndarray
+    inits: np.ndarray
+    bounds: np.ndarray
+
+
+def guided_starts(prior: CatalogPrior, fov: FieldOfView, config: CloudDetectorConfig,
+                  guide: PriorGuidedConfig = PriorGuidedConfig()) -> GuidedStarts:
+    """Fit starts of the catalog craters predicted in view whose allowed radius range (``radius_range`` x the
+    catalog radius, within the detector's sizes) is not empty."""
     idx, xy = predict_visible(prior, fov, config.min_diameter_m)
     r_cat = 0.5 * prior.cmap.diameter[idx]
     bounds = np.column_stack([np.maximum(guide.radius_range[0] * r_cat, 0.5 * config.min_diameter_m),
                               np.minimum(guide.radius_range[1] * r_cat, 0.5 * config.max_diameter_m)])
     ok = bounds[:, 0] < bounds[:, 1]
-    idx, xy, r_cat, bounds = idx[ok], xy[ok], r_cat[ok], bounds[ok]
-    results = fit_craters(cloud.x, cloud.y, cloud.dz, cloud.sigma, cloud.bound, np.column_stack([xy, r_cat]),
-                          bounds, config.rim, cloud.tree)
+    return GuidedStarts(idx[ok], xy[ok], np.column_stack([xy[ok], r_cat[ok]]).reshape(-1, 3), bounds[ok])
+
+
+def select_guided(starts: GuidedStarts, results: list[RimFit | None], prior: CatalogPrior, fov: FieldOfView,
+                  config: CloudDetectorConfig, guide: PriorGuidedConfig = PriorGuidedConfig()
+                  ) -> tuple[list[RimFit], list[int]]:
+    """The fits (``results`` of ``starts``) the cloud confirms, and their catalog ids: plausible on
+    ``score_factor`` x the blind score, inside the gate with a compatible size; overlapping fits suppressed with the
+    nested rule (``suppress_overlaps(nested=True)``: catalog craters nest, and a 5 m crater on a 15 m crater's
+    wall is a crater of its own, not a partial fit of its neighbour)."""
     fits: list[RimFit] = []
     ids: list[int] = []
-    for i, (px, py), fit in zip(idx, xy, results):
+    for i, (px, py), fit in zip(starts.idx, starts.xy, results):
         if (fit is not None and plausible(fit, config, fov.sensor_xy, guide.score_factor)
                 and _compatible(fit, prior, i, px, py, guide)):
             fits.append(fit)
             ids.append(int(prior.cmap.ids[i]))
     kept = suppress_overlaps(fits, config.nms_factor, nested=True)
     return kept, [ids[fits.index(f)] for f in kept]
+
+
+def guided_fits(cloud: PreparedCloud, prior: CatalogPrior, fov: FieldOfView, config: CloudDetectorConfig,
+                guide: PriorGuidedConfig = PriorGuidedConfig()) -> tuple[list[RimFit], list[int]]:
+    """Fits of the predicted catalog craters that the cloud confirms, and their catalog ids (``select_guided``)."""
+    if len(cloud.x) == 0 or len(prior.cmap) == 0:
+        return [], []
+    starts = guided_starts(prior, fov, config, guide)
+    return select_guided(starts, fit_starts(cloud, starts.inits, starts.bounds, config), prior, fov, config, guide)
 
 
 def label_blind(fits: list[RimFit], prior: CatalogPrior, fov: FieldOfView, config: CloudDetectorConfig,
@@ -141,9 +164,16 @@ def detect_in_cloud(cloud: PreparedCloud, config: CloudDetectorConfig, fov: Fiel
                     prior: CatalogPrior | None = None) -> CraterDetections:
     """Craters in a prepared cloud: prior-guided fits first (when ``prior`` is given), then the blind search,
     whose finds are labelled with a predicted catalog crater when they fall in its gate."""
-    if prior is None:
+    if prior is None or len(cloud.x) == 0 or len(prior.cmap) == 0:
         blind = search_craters(cloud, config, fov.sensor_xy)
         return fits_to_detections(blind, config)
-    guided, ids = guided_fits(cloud, prior, fov, config)
-    blind = search_craters(cloud, config, fov.sensor_xy, exclude=guided)
+    # the guided starts and every blind candidate in one solve (one set of solver iterations instead of two);
+    # blind candidates that the guided fits explain are dropped afterwards, as if never fitted
+    starts = guided_starts(prior, fov, config)
+    cands, inits, bounds = blind_starts(cloud, config, fov.sensor_xy)
+    n = len(starts.inits)
+    results = fit_starts(cloud, np.concatenate([starts.inits, inits]),
+                         np.concatenate([starts.bounds, np.broadcast_to(bounds, (len(inits), 2))]), config)
+    guided, ids = select_guided(starts, results[:n], prior, fov, config)
+    blind = select_blind(cands, results[n:], config, fov.sensor_xy, exclude=guided)
     return fits_to_detections(guided + blind, config, ids + label_blind(blind, prior, fov, config, set(ids)))

@@ -41,6 +41,12 @@ class RimFitConfig:
         seeds of ``make bench-onboard``.
     sigma_floor_m / sigma_floor_frac: floor on the reported 1-sigma centre error (model mismatch), metres
         plus a fraction of the radius.
+    runaway_factor: a start stops iterating (and takes no further support round) once its radius exceeds
+        f x its upper bound or its centre lies farther than f x (2 R0 + 2 m) from the start: it would end
+        rejected (radius at its bound, or a runaway centre) and only costs solver time (such radii run to
+        hundreds of metres). f = 2 changed 3 of 144 held-out KPP detection sets (fits that left and came
+        back), f = 3 none. No lower radius limit: a stereo fit that shrank below a third of its lower bound in
+        the first round grew into a 20 m crater in the second.
     """
 
     rim_ratio: float = 0.2
@@ -57,6 +63,7 @@ class RimFitConfig:
     radius_scale: float = 1.04
     sigma_floor_m: float = 0.3
     sigma_floor_frac: float = 0.05
+    runaway_factor: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -89,7 +96,8 @@ def crater_profile(r: np.ndarray, radius: np.ndarray | float, depth: np.ndarray 
 
 @dataclass
 class _Batch:
-    """Padded support of K candidates: (K, P) point arrays and a validity mask."""
+    """Padded support of K candidates: (K, P) point arrays, a validity mask and the cap on each normalised residual
+    (0 for free-space bounds, which only say the terrain lies below them; +inf for points)."""
 
     x: np.ndarray
     y: np.ndarray
@@ -97,23 +105,43 @@ class _Batch:
     inv_s: np.ndarray
     bound: np.ndarray
     mask: np.ndarray
+    cap: np.ndarray
+
+    def take(self, k: np.ndarray) -> _Batch:
+        """The rows ``k`` of every array (the batch itself when ``k`` selects all rows in order)."""
+        if len(k) == len(self.x):
+            return self
+        return _Batch(self.x[k], self.y[k], self.dz[k], self.inv_s[k], self.bound[k], self.mask[k], self.cap[k])
 
 
 def _gather(tree: cKDTree, x: np.ndarray, y: np.ndarray, dz: np.ndarray, inv_s: np.ndarray, bound: np.ndarray,
             theta: np.ndarray, config: RimFitConfig) -> _Batch:
     """Support points of every candidate ``theta`` (K, 5), thinned to ``max_points`` by a regular stride."""
     radii = config.support_factor * theta[:, 2] + config.support_margin_m
-    lists = tree.query_ball_point(theta[:, :2], radii)
-    sel = []
-    for idx in lists:
-        idx = np.sort(np.asarray(idx, dtype=np.int64))
-        sel.append(idx[::max(1, int(np.ceil(len(idx) / config.max_points)))])
+    lists = tree.query_ball_point(theta[:, :2], radii, return_sorted=True)
+    sel = [np.asarray(idx, dtype=np.int64)[::max(1, -(-len(idx) // config.max_points))] for idx in lists]
     p = max([len(s) for s in sel] + [1])
     index = np.zeros((len(sel), p), dtype=np.int64)
     mask = np.zeros((len(sel), p), dtype=bool)
     for k, s in enumerate(sel):
         index[k, :len(s)], mask[k, :len(s)] = s, True
-    return _Batch(x[index], y[index], dz[index], inv_s[index] * mask, bound[index], mask)
+    is_bound = bound[index]
+    return _Batch(x[index], y[index], dz[index], inv_s[index] * mask, is_bound, mask, np.where(is_bound, 0.0, np.inf))
+
+
+def _masked_quantile(values: np.ndarray, mask: np.ndarray, q: float, empty: float) -> np.ndarray:
+    """Per-row ``q``-quantile (linear interpolation, as ``np.quantile``) of ``values`` (K, P) where ``mask``;
+    ``empty`` for rows without a valid entry."""
+    n = mask.sum(axis=1)
+    filler = np.where(n > 0, np.inf, empty)[:, None]          # invalid entries sort last; empty rows read empty
+    ranked = np.sort(np.where(mask, values, filler), axis=1)
+    last = np.maximum(n - 1, 0)
+    pos = q * last
+    lo = np.floor(pos).astype(np.int64)
+    hi = np.minimum(lo + 1, last)
+    rows = np.arange(len(values))
+    a, b = ranked[rows, lo], ranked[rows, hi]
+    return a + (pos - lo) * (b - a)
 
 
 def _residuals(theta: np.ndarray, b: _Batch, rim_ratio: float) -> np.ndarray:
@@ -121,23 +149,6 @@ def _residuals(theta: np.ndarray, b: _Batch, rim_ratio: float) -> np.ndarray:
     r = np.hypot(b.x - theta[:, 0:1], b.y - theta[:, 1:2])
     e = (b.dz - theta[:, 4:5] - crater_profile(r, theta[:, 2:3], theta[:, 3:4], rim_ratio)) * b.inv_s
     return np.where(b.bound, np.minimum(e, 0.0), e)
-
-
-def _jacobian(theta: np.ndarray, b: _Batch, e: np.ndarray, rim_ratio: float) -> np.ndarray:
-    """d residual / d theta, shape (K, P, 5)."""
-    radius, depth = theta[:, 2:3], theta[:, 3:4]
-    ux, uy = b.x - theta[:, 0:1], b.y - theta[:, 1:2]
-    r = np.maximum(np.hypot(ux, uy), 1e-9)
-    rr = r / radius
-    inside = rr < 1.0
-    ro3 = np.maximum(rr, 1.0) ** -3
-    df_dr = np.where(inside, 2.0 * depth * r / radius ** 2, -3.0 * rim_ratio * depth * ro3 / r)
-    jac = np.stack([-df_dr * ux / r, -df_dr * uy / r,
-                    np.where(inside, -2.0 * depth * rr ** 2 / radius, 3.0 * rim_ratio * depth * ro3 / radius),
-                    np.where(inside, rr ** 2 - (1.0 - rim_ratio), rim_ratio * ro3),
-                    np.ones_like(r)], axis=-1)
-    active = (~b.bound | (e < 0.0)) * b.inv_s
-    return -jac * active[..., None]
 
 
 def _soft_l1(e: np.ndarray, scale: float) -> np.ndarray:
@@ -154,54 +165,118 @@ def _depth_prior(theta: np.ndarray, config: RimFitConfig) -> tuple[np.ndarray, n
     return depth * inv - config.depth_prior_ratio / config.depth_prior_sigma, jac
 
 
-def _cost(theta: np.ndarray, b: _Batch, config: RimFitConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Data residuals (K, P) and total soft-L1 cost (K,) including the depth prior."""
-    e = _residuals(theta, b, config.rim_ratio)
-    return e, _soft_l1(e, config.loss_scale) + _soft_l1(_depth_prior(theta, config)[0][:, None], config.loss_scale)
+@dataclass
+class _Linearisation:
+    """The fit's state at ``theta`` (K, 5): normalised residuals ``e`` (K, P), soft-L1 cost (K,) with the depth
+    prior, and the IRLS-weighted normal matrix J^T W J (K, 5, 5) and gradient J^T W e (K, 5)."""
+
+    e: np.ndarray
+    cost: np.ndarray
+    normal: np.ndarray
+    grad: np.ndarray
+
+    def update(self, k: np.ndarray, other: _Linearisation, sel: np.ndarray) -> None:
+        """Take rows ``sel`` of ``other`` (a linearisation of the rows ``k``) into rows ``k[sel]``."""
+        kb = k[sel]
+        self.e[kb], self.cost[kb] = other.e[sel], other.cost[sel]
+        self.normal[kb], self.grad[kb] = other.normal[sel], other.grad[sel]
 
 
-def _solve(theta: np.ndarray, b: _Batch, config: RimFitConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _linearise(theta: np.ndarray, b: _Batch, config: RimFitConfig) -> _Linearisation:
+    """Residuals, cost, Jacobian and IRLS normal equations at ``theta`` (K, 5) in one pass over the support.
+
+    Model height f = z0 + depth * s(u) with u = (r / R)^2 and the profile shape s = min(u - 1, 0) + k (1 / max(u,
+    1))^1.5 (``crater_profile`` / depth); a point's residual is e = (dz - f) / sigma (free-space bounds: min(e, 0)),
+    its Jacobian row -df/dtheta / sigma where the point counts (real points always, bounds when violated). The
+    rows are formed with sqrt(IRLS weight) and without their per-candidate factors (depth / R^2 on the centre,
+    depth / R on the radius), which scale the 5 x 5 system afterwards; no branch per point.
+    """
+    k_rim, scale = config.rim_ratio, config.loss_scale
+    radius, depth = theta[:, 2:3], theta[:, 3:4]
+    ux, uy = b.x - theta[:, 0:1], b.y - theta[:, 1:2]
+    u = (ux * ux + uy * uy) / (radius * radius)                       # (r / R)^2
+    inside = u < 1.0
+    far = np.maximum(u, 1.0)                                          # 1 inside the rim
+    ro3 = 1.0 / (far * np.sqrt(far))                                  # (R / r)^3 outside, 1 inside
+    shape = np.minimum(u - 1.0, 0.0) + k_rim * ro3                    # d f / d depth
+    e = (b.dz - theta[:, 4:5] - depth * shape) * b.inv_s
+    np.minimum(e, b.cap, out=e)
+    soft = np.sqrt(1.0 + (e * e) * (1.0 / scale ** 2))               # 1 / IRLS weight
+    cost = scale ** 2 * np.sum(soft - 1.0, axis=1)
+    sw = 1.0 / np.sqrt(soft)                                          # sqrt(IRLS weight)
+    sa = sw * b.inv_s * (e < b.cap)                                   # weighted |d e / d f| where the point counts
+    rows = np.empty((len(theta), 5, b.x.shape[1]))
+    # d f / d r / r = depth / R^2 * (2 inside, -3 k (R / r)^5 outside); d f / d R = depth / R * (-2 u, 3 k ro3)
+    qa = sa * (inside * (2.0 + 3.0 * k_rim) - (3.0 * k_rim) * (ro3 / far))
+    np.multiply(qa, ux, out=rows[:, 0])
+    np.multiply(qa, uy, out=rows[:, 1])
+    np.multiply(sa, 3.0 * k_rim * ro3 - inside * (2.0 * u + 3.0 * k_rim), out=rows[:, 2])
+    np.multiply(sa, shape, out=rows[:, 3])
+    rows[:, 4] = sa
+    factor = np.column_stack([depth / radius ** 2, depth / radius ** 2, -depth / radius,
+                              -np.ones(len(theta)), -np.ones(len(theta))])    # d e / d theta = factor * rows / sw
+    normal = (rows @ np.swapaxes(rows, 1, 2)) * (factor[:, :, None] * factor[:, None, :])
+    grad = (rows @ (sw * e)[..., None])[..., 0] * factor
+    e_p, j_p = _depth_prior(theta, config)
+    w_p = 1.0 / np.sqrt(1.0 + (e_p / scale) ** 2)
+    normal += (w_p[:, None, None] * j_p[:, :, None]) * j_p[:, None, :]
+    grad += (w_p * e_p)[:, None] * j_p
+    cost += scale ** 2 * (1.0 / w_p - 1.0)
+    return _Linearisation(e, cost, normal, grad)
+
+
+@dataclass(frozen=True)
+class _Reach:
+    """Where a fit may wander before it stops as a certain reject (``RimFitConfig.runaway_factor``): largest
+    radius (K,, m), start centres (K, 2, m) and the largest centre displacement (K,, m)."""
+
+    radius: np.ndarray
+    start: np.ndarray
+    centre: np.ndarray
+
+    def take(self, k: np.ndarray) -> _Reach:
+        """The rows ``k``."""
+        return _Reach(self.radius[k], self.start[k], self.centre[k])
+
+    def holds(self, theta: np.ndarray) -> np.ndarray:
+        """Bool (K,): whether each fit ``theta`` (K, 5) is still within reach."""
+        moved = np.hypot(theta[:, 0] - self.start[:, 0], theta[:, 1] - self.start[:, 1])
+        return (theta[:, 2] <= self.radius) & (moved <= self.centre)
+
+
+def _solve(theta: np.ndarray, b: _Batch, config: RimFitConfig,
+           reach: _Reach) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Robust (soft-L1) Levenberg-Marquardt from ``theta`` (K, 5) = (cx, cy, R, depth, z0), all candidates at once.
 
     Each iteration solves the re-weighted normal equations (IRLS weights 1 / sqrt(1 + (e / scale)^2)) with a
-    per-candidate damping that shrinks after a step lowering the soft-L1 cost and grows after a rejected one.
-    Returns (theta, normalised residuals, weighted normal matrix J^T W J).
+    per-candidate damping that shrinks after a step lowering the soft-L1 cost and grows after a rejected one; the
+    trial point is linearised in the same pass that computes its cost, so an accepted step needs no second pass.
+    A fit that leaves its ``reach`` stops where it is.
+    Returns (theta, normalised residuals, weighted normal matrix J^T W J), all at the solution.
     """
-    s = config.loss_scale
     theta = theta.copy()
     lam = np.full(len(theta), 1e-2)
-    e, cost = _cost(theta, b, config)
-    active = np.ones(len(theta), bool)
+    state = _linearise(theta, b, config)
+    active = reach.holds(theta)
     eye = np.eye(5)
-    normal = np.tile(eye, (len(theta), 1, 1))
     for _ in range(config.max_iterations):
         k = np.flatnonzero(active)
         if not len(k):
             break
-        sub = _Batch(*(a[k] for a in (b.x, b.y, b.dz, b.inv_s, b.bound, b.mask)))
-        jac = _jacobian(theta[k], sub, e[k], config.rim_ratio)
-        w = 1.0 / np.sqrt(1.0 + (e[k] / s) ** 2)
-        jw = np.swapaxes(jac * w[..., None], 1, 2)
-        a = jw @ jac
-        g = (jw @ e[k][..., None])[..., 0]
-        e_p, j_p = _depth_prior(theta[k], config)
-        w_p = 1.0 / np.sqrt(1.0 + (e_p / s) ** 2)
-        a = a + (w_p[:, None, None] * j_p[:, :, None]) * j_p[:, None, :]
-        g = g + (w_p * e_p)[:, None] * j_p
-        normal[k] = a
+        a = state.normal[k]
         diag = np.diagonal(a, axis1=1, axis2=2) + 1e-9
         damped = a + (lam[k, None, None] * diag[:, :, None] + 1e-6) * eye
-        step = -np.linalg.solve(damped, g[..., None])[..., 0]
+        step = -np.linalg.solve(damped, state.grad[k][..., None])[..., 0]
         trial = theta[k] + step
         trial[:, 2:4] = np.abs(trial[:, 2:4])
-        e_t, c_t = _cost(trial, sub, config)
-        better = c_t < cost[k]
-        kb = k[better]
-        theta[kb], e[kb], cost[kb] = trial[better], e_t[better], c_t[better]
+        lin = _linearise(trial, b.take(k), config)
+        better = lin.cost < state.cost[k]
+        theta[k[better]] = trial[better]
+        state.update(k, lin, better)
         lam[k] = np.where(better, np.maximum(lam[k] * 0.3, 1e-7), lam[k] * 5.0)
         small = np.max(np.abs(step) / (1.0 + np.abs(theta[k])), axis=1) < config.tol
-        active[k] = ~((better & small) | (lam[k] > 1e6))
-    return theta, e, normal
+        active[k] = ~((better & small) | (lam[k] > 1e6)) & reach.take(k).holds(theta[k])
+    return theta, state.e, state.normal
 
 
 def fit_craters(x: np.ndarray, y: np.ndarray, dz: np.ndarray, sigma: np.ndarray, bound: np.ndarray,
@@ -213,8 +288,9 @@ def fit_craters(x: np.ndarray, y: np.ndarray, dz: np.ndarray, sigma: np.ndarray,
     ``sigma`` is each point's height noise (m), ``bound`` marks free-space samples (upper bounds on the terrain),
     ``radius_bounds`` (K, 2) or (2,) the allowed rim radius range per start (m): a fit ending outside it is
     flagged ``at_bound``; ``tree`` an optional KD-tree over (x, y) reused across calls. The support is re-selected
-    around the solution (``support_rounds``). A start gives None when too few points support it or its centre
-    runs away (farther than 2 R + 2 m from the start).
+    around the solution (``support_rounds``). A start gives None when too few points support it, when its centre
+    runs away (farther than 2 R + 2 m from the start), or when it leaves its reach (``runaway_factor``: it stops
+    there and takes no further round).
     """
     inits = np.asarray(inits, float).reshape(-1, 3)
     bounds = np.broadcast_to(np.asarray(radius_bounds, float), (len(inits), 2))
@@ -224,19 +300,33 @@ def fit_craters(x: np.ndarray, y: np.ndarray, dz: np.ndarray, sigma: np.ndarray,
     inv_sigma = 1.0 / np.asarray(sigma, float)
     r0 = np.clip(inits[:, 2], bounds[:, 0], bounds[:, 1])
     theta = np.column_stack([inits[:, 0], inits[:, 1], r0, np.zeros(len(inits)), np.zeros(len(inits))])
+    f = config.runaway_factor
+    reach = _Reach(f * bounds[:, 1], inits[:, :2], f * (2.0 * r0 + 2.0))
+    live = np.arange(len(inits))
     for round_ in range(config.support_rounds):
-        b = _gather(tree, x, y, dz, inv_sigma, bound, theta, config)
+        b = _gather(tree, x, y, dz, inv_sigma, bound, theta[live], config)
         if round_ == 0:
-            theta[:, 3] = [max(0.1, -float(np.percentile(b.dz[k][b.mask[k]], 5))) if b.mask[k].any() else 0.1
-                           for k in range(len(theta))]
-        theta, e, normal = _solve(theta, b, config)
+            theta[live, 3] = np.maximum(0.1, -_masked_quantile(b.dz, b.mask, 0.05, -0.1))
+        theta[live], e, normal = _solve(theta[live], b, config, reach.take(live))
+        if round_ + 1 < config.support_rounds:
+            live = live[reach.take(live).holds(theta[live])]
+    out: list[RimFit | None] = [None] * len(inits)
+    for k, fit in zip(live, _summarise(theta[live], e, normal, b, inits[live], r0[live], bounds[live], config)):
+        out[k] = fit
+    return out
+
+
+def _summarise(theta: np.ndarray, e: np.ndarray, normal: np.ndarray, b: _Batch, inits: np.ndarray, r0: np.ndarray,
+               bounds: np.ndarray, config: RimFitConfig) -> list[RimFit | None]:
+    """``RimFit`` of each solution ``theta`` (K, 5) with its residuals ``e``, normal matrix and support ``b``
+    (score, uncertainty, support counts, bound flag), or None for too little support or a runaway centre."""
     n = b.mask.sum(axis=1)
     real = b.mask & ~b.bound
-    ground = np.array([np.median(b.dz[k][real[k]]) if real[k].any() else 0.0 for k in range(len(theta))])
+    ground = _masked_quantile(b.dz, real, 0.5, 0.0)
     flat = np.column_stack([theta[:, :3], np.zeros(len(theta)), ground])
     score = _soft_l1(_residuals(flat, b, config.rim_ratio), config.loss_scale) - _soft_l1(e, config.loss_scale)
     mse = np.sum(e ** 2, axis=1) / np.maximum(n, 1)
-    inside = (np.hypot(b.x - theta[:, 0:1], b.y - theta[:, 1:2]) < theta[:, 2:3]) & b.mask & ~b.bound
+    inside = (np.hypot(b.x - theta[:, 0:1], b.y - theta[:, 1:2]) < theta[:, 2:3]) & real
     out: list[RimFit | None] = []
     for k in range(len(theta)):
         cx, cy, radius, depth, z0 = theta[k]

@@ -75,3 +75,24 @@ def test_nested_suppression_keeps_inner_craters_and_drops_duplicates():
     big, inner, duplicate = fit(0.0, 7.0, 900.0), fit(5.0, 2.5, 300.0), fit(0.5, 6.5, 500.0)
     assert suppress_overlaps([big, inner, duplicate], 1.0) == [big]
     assert suppress_overlaps([big, inner, duplicate], 1.0, nested=True) == [big, inner]
+
+
+def test_one_joint_solve_equals_guided_fits_then_blind_search():
+    """``detect_in_cloud`` fits the guided starts and every blind candidate in one solve and drops the explained
+    candidates afterwards; that must give what fitting the guided craters first and then searching the rest gives."""
+    from onboard.detect.cloud import prepare_cloud, search_craters
+    from onboard.detect.lidar import LidarDetectorConfig
+    from onboard.detect.prior_guided import detect_in_cloud, guided_fits
+
+    scan = lidar_scan(CRATERS_ROVER + [(-9.0, 6.0, 6.0, 1.2)], seed=6)
+    config = LidarDetectorConfig()
+    cloud = prepare_cloud(scan, np.full(len(scan), config.noise_m), config.cloud, (0.0, 0.0, config.sensor_height_m))
+    fov = FieldOfView(max_range_m=config.cloud.max_range_m)
+    prior = CatalogPrior(_catalog(), POSE, position_sigma_m=0.5)
+    joint = detect_in_cloud(cloud, config.cloud, fov, prior)
+    guided, ids = guided_fits(cloud, prior, fov, config.cloud)
+    blind = search_craters(cloud, config.cloud, fov.sensor_xy, exclude=guided)
+    assert sorted(ids) == [500, 501] and len(blind) >= 1
+    expected = sorted((round(f.cx, 6), round(f.cy, 6), round(2 * f.radius, 6)) for f in guided + blind)
+    got = sorted(zip(joint.x_forward_m.round(6), joint.y_left_m.round(6), joint.diameter_m.round(6)))
+    assert got == expected

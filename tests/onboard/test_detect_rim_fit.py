@@ -47,3 +47,55 @@ def test_starts_without_support_give_none():
                       np.array([1.5, 10.0]), CONFIG)
     assert out[0] is None and out[1] is not None
     assert fit_craters(x, y, dz, sigma, bound, np.zeros((0, 3)), np.array([1.5, 10.0]), CONFIG) == []
+
+
+def test_linearisation_matches_finite_differences():
+    """The fused residual / Jacobian pass: its normal matrix and gradient equal J^T W J and J^T W e of a numerical
+    Jacobian of the residuals (points inside and outside the rim, satisfied and violated free-space bounds)."""
+    from onboard.detect.rim_fit import _Batch, _linearise, _residuals
+
+    rng = np.random.default_rng(3)
+    k, p = 3, 80
+    x, y = rng.uniform(-8, 8, (k, p)), rng.uniform(-8, 8, (k, p))
+    dz, bound = rng.normal(0.0, 0.4, (k, p)), rng.random((k, p)) < 0.3
+    batch = _Batch(x, y, dz, np.full((k, p), 20.0), bound, np.ones((k, p), bool), np.where(bound, 0.0, np.inf))
+    theta = np.array([[0.3, -0.2, 3.0, 0.8, 0.05], [1.0, 1.0, 5.0, 1.2, -0.1], [-2.0, 0.5, 2.0, 0.4, 0.0]])
+    lin = _linearise(theta, batch, CONFIG)
+    e = _residuals(theta, batch, CONFIG.rim_ratio)
+    assert np.allclose(lin.e, e)
+    jac = np.zeros((k, p, 5))
+    for i in range(5):
+        h = np.zeros(5)
+        h[i] = 1e-6
+        jac[:, :, i] = (_residuals(theta + h, batch, CONFIG.rim_ratio)
+                        - _residuals(theta - h, batch, CONFIG.rim_ratio)) / 2e-6
+    w = 1.0 / np.sqrt(1.0 + (e / CONFIG.loss_scale) ** 2)
+    prior = _linearise(theta, _Batch(*(a[:, :0] for a in (x, y, dz, dz, bound, bound, dz))), CONFIG)  # prior only
+    normal = np.einsum("kp,kpi,kpj->kij", w, jac, jac) + prior.normal
+    grad = np.einsum("kp,kpi,kp->ki", w, jac, e) + prior.grad
+    assert np.allclose(lin.normal, normal, rtol=1e-4, atol=1e-3)
+    assert np.allclose(lin.grad, grad, rtol=1e-4, atol=1e-3)
+
+
+def test_masked_quantile_equals_numpy():
+    from onboard.detect.rim_fit import _masked_quantile
+
+    rng = np.random.default_rng(1)
+    values, mask = rng.normal(size=(6, 40)), rng.random((6, 40)) < 0.6
+    mask[4] = False
+    mask[5] = False
+    mask[5, 7] = True
+    for q in (0.05, 0.5):
+        got = _masked_quantile(values, mask, q, empty=-7.0)
+        want = [np.quantile(v[m], q) if m.any() else -7.0 for v, m in zip(values, mask)]
+        assert np.allclose(got, want, rtol=0, atol=1e-12)
+
+
+def test_start_that_runs_out_of_reach_gives_none():
+    """A start inside a 6 m crater that may only fit radii of 1.5-2 m: its radius grows past the bound. Without a
+    reach limit it comes back flagged at_bound; with runaway_factor 1 it stops at the first step out and is None."""
+    x, y, dz, sigma, bound = _surface([(0.0, 0.0, 6.0, 1.8)])
+    args = (x, y, dz, sigma, bound, np.array([[0.5, 0.0, 1.8]]), np.array([1.5, 2.0]))
+    free = fit_craters(*args, RimFitConfig(runaway_factor=1e9))[0]
+    assert free is not None and free.at_bound and free.radius > 2.0
+    assert fit_craters(*args, RimFitConfig(runaway_factor=1.0))[0] is None
