@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -37,6 +38,9 @@ from catalog.detect.grid import MIN_X_SCALE, PixelGrid
 from catalog.detect.rim import RimConfig, fit_rims
 from catalog.detect.scale_space import ScaleSpaceConfig, depression_candidates, pyramid
 
+if TYPE_CHECKING:
+    from catalog.detect.global_dem_model import RimScorer, ScorerEnsemble
+
 LOG = logging.getLogger(__name__)
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -50,7 +54,8 @@ class PolarConfig:
     """Polar sampling of a circle hypothesis.
 
     n_rays / n_samples: rays and samples per ray (32 / 24), samples at the centres of equal steps
-        from 0 to ``r_outer`` radii (2.0).
+        from 0 to ``r_outer`` radii (2.0; 36 samples to 3.0 radii raised two-fold recall on 0-90 E,
+        but its two-member ensemble lost recall and precision on 90-180 E: docs/benchmarks/lola.md).
     level_radius_px: sampling pyramid level = the coarsest where the radius spans >= this (8).
     """
 
@@ -58,6 +63,10 @@ class PolarConfig:
     n_samples: int = 24
     r_outer: float = 2.0
     level_radius_px: float = 8.0
+
+    def radii(self) -> np.ndarray:
+        """(n_samples,) sample radii in units of the circle's radius."""
+        return (np.arange(self.n_samples) + 0.5) / self.n_samples * self.r_outer
 
 
 @dataclass(frozen=True)
@@ -73,9 +82,10 @@ class GlobalDemConfig:
     weights: scorer weights file (None = :data:`DEFAULT_SCORER_WEIGHTS`).
     candidate_min_score: hypotheses scoring below this are dropped before NMS (0.05).
     nms_iou: ground circle IoU above which two hypotheses are one crater (0.2).
-    min_confidence: craters scoring below this are dropped (0.7: of the cuts 0.5-0.9, the one with
-        the highest recall at precision >= 0.85 on 0-90 E scored two-fold, each 45-degree half by a
-        scorer trained on the other: P 0.92 / R 0.74; the shipped scorer is trained on all of 0-90 E).
+    min_confidence: craters scoring below this are dropped (0.55: of the cuts 0.3-0.95 in steps of
+        0.05, the one with the highest recall at precision >= 0.82 on 0-90 E scored two-fold, each
+        45-degree half by a scorer trained on the other: P 0.825 / R 0.753; the shipped scorer is
+        trained on all of 0-90 E; see docs/benchmarks/lola.md).
     """
 
     scale_space: ScaleSpaceConfig = field(default_factory=lambda: ScaleSpaceConfig(
@@ -86,7 +96,7 @@ class GlobalDemConfig:
     weights: Path | None = None
     candidate_min_score: float = 0.05
     nms_iou: float = 0.2
-    min_confidence: float = 0.7
+    min_confidence: float = 0.55
 
 
 def _row_scale(x_scale: np.ndarray | None, rows: np.ndarray) -> np.ndarray:
@@ -129,14 +139,14 @@ def polar_profiles(levels: list[np.ndarray], circles: np.ndarray, resolution_m: 
     """Normalised polar height images (k, n_rays, n_samples) of circle hypotheses.
 
     Heights (pixel-height units) are sampled on rays that are circular on the ground, the
-    least-squares plane of each image is removed, the median of the outer half (1-2 radii) is the
-    zero, and heights are divided by the fresh-crater depth of that diameter
+    least-squares plane of each image is removed, the median of the outer half (1-2 radii by
+    default) is the zero, and heights are divided by the fresh-crater depth of that diameter
     (:func:`fresh_depth_ratio` x D), so a fresh bowl is about -1 at its centre whatever its size.
     """
     circles = np.asarray(circles, float).reshape(-1, 3)
     k = circles.shape[0]
     theta = np.linspace(0.0, 2.0 * np.pi, config.n_rays, endpoint=False)
-    frac = (np.arange(config.n_samples) + 0.5) / config.n_samples * config.r_outer
+    frac = config.radii()
     dx = (np.cos(theta)[:, None] * frac[None, :]).astype(np.float32)   # (n_rays, n_samples) radii, east
     dy = (-np.sin(theta)[:, None] * frac[None, :]).astype(np.float32)  # south (rows grow southwards)
     radius = circles[:, 2] / 2.0
@@ -188,6 +198,61 @@ def _ground_circles(circles: np.ndarray, x_scale: np.ndarray | None) -> np.ndarr
     return np.column_stack([circles[:, 0] * _row_scale(x_scale, circles[:, 1]), circles[:, 1], circles[:, 2]])
 
 
+def _require_resolution(resolution_m: float | None) -> None:
+    if resolution_m is None or not resolution_m > 0:
+        raise ValueError(f"resolution_m: the global-DEM detector needs the ground resolution, got {resolution_m}")
+
+
+def circle_hypotheses(height_px: np.ndarray, config: GlobalDemConfig = GlobalDemConfig(),
+                      x_scale: np.ndarray | None = None, source: str = "dem",
+                      resolution_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Circle hypotheses (k, 3: col, row, D raster px) on a height raster in pixel units and their polar
+    images (:func:`polar_profiles`); ``resolution_m`` (ground metres per pixel height) is required."""
+    _require_resolution(resolution_m)
+    filled, valid = fill_nodata(height_px, source)
+    levels = pyramid(filled, 12)
+    circles = candidate_circles(levels, valid, config, x_scale, resolution_m)
+    LOG.info("%s: %d circle hypotheses", source, len(circles))
+    return circles, polar_profiles(levels, circles, resolution_m, x_scale, config.polar)
+
+
+def select_craters(circles: np.ndarray, profiles: np.ndarray, score: np.ndarray, resolution_m: float,
+                   config: GlobalDemConfig = GlobalDemConfig(), x_scale: np.ndarray | None = None) -> pd.DataFrame:
+    """Craters from scored hypotheses (:func:`circle_hypotheses`, scorer probabilities ``score``): NMS at
+    ``config.nms_iou`` on the ground, cut ``config.min_confidence``; columns as
+    :func:`detect_global_dem_craters`."""
+    keep = score >= config.candidate_min_score
+    circles, profiles, score = circles[keep], profiles[keep], score[keep]
+    ground = _ground_circles(circles, x_scale)
+    groups = [g for g in nms_groups(ground, score, config.nms_iou) if score[g[0]] >= config.min_confidence]
+    first = np.array([g[0] for g in groups], dtype=int)
+    spread = np.array([_weighted_spread(ground[g], score[g]) for g in groups]).reshape(-1, 2)
+    best = circles[first]
+    unit = best[:, 2] * fresh_depth_ratio(best[:, 2] * resolution_m)
+    radial = profiles[first].mean(axis=1) * unit[:, None]  # pixel-height units
+    radii = config.polar.radii()
+    rim_band = (radii >= 2.0 / 3.0) & (radii < 4.0 / 3.0)
+    depth = radial[:, rim_band].max(axis=1) - radial[:, radii < 1.0 / 3.0].min(axis=1)
+    return pd.DataFrame({
+        "image_col_px": best[:, 0], "image_row_px": best[:, 1], "image_diameter_px": best[:, 2],
+        "depth_px": depth, "sigma_xy_px": spread[:, 0], "sigma_diameter_px": spread[:, 1],
+        "sigma_depth_px": profiles[first].std(axis=1)[:, rim_band].mean(axis=1) * unit,
+        "confidence": score[first],
+    }, columns=DETECTION_COLUMNS)
+
+
+def load_config_scorer(config: GlobalDemConfig) -> RimScorer | ScorerEnsemble:
+    """The scorer of ``config.weights`` (default :data:`DEFAULT_SCORER_WEIGHTS`), checked against ``config.polar``."""
+    # torch is heavy: import on first use
+    from catalog.detect.global_dem_model import load_scorer
+
+    scorer = load_scorer(config.weights or DEFAULT_SCORER_WEIGHTS)
+    if (scorer.config.n_rays, scorer.config.n_samples) != (config.polar.n_rays, config.polar.n_samples):
+        raise ValueError(f"weights: the scorer takes {scorer.config.n_rays} x {scorer.config.n_samples} polar images, "
+                         f"config.polar gives {config.polar.n_rays} x {config.polar.n_samples}")
+    return scorer
+
+
 def detect_global_dem_craters(height_px: np.ndarray, config: GlobalDemConfig = GlobalDemConfig(),
                               x_scale: np.ndarray | None = None, source: str = "dem",
                               resolution_m: float | None = None) -> pd.DataFrame:
@@ -199,40 +264,13 @@ def detect_global_dem_craters(height_px: np.ndarray, config: GlobalDemConfig = G
     score-weighted spread of the consistent hypotheses merged into each crater; the pipeline floors
     them), confidence = scorer output.
     """
-    # torch is heavy: import on first use
-    from catalog.detect.global_dem_model import load_scorer
-
-    if resolution_m is None or not resolution_m > 0:
-        raise ValueError(f"resolution_m: the global-DEM detector needs the ground resolution, got {resolution_m}")
-    filled, valid = fill_nodata(height_px, source)
-    levels = pyramid(filled, 12)
-    circles = candidate_circles(levels, valid, config, x_scale, resolution_m)
-    LOG.info("%s: %d circle hypotheses", source, len(circles))
+    _require_resolution(resolution_m)
+    scorer = load_config_scorer(config)
+    circles, profiles = circle_hypotheses(height_px, config, x_scale, source, resolution_m)
     if len(circles) == 0:
         return pd.DataFrame(columns=DETECTION_COLUMNS, dtype=float)
-    scorer = load_scorer(config.weights or DEFAULT_SCORER_WEIGHTS)
-    if (scorer.config.n_rays, scorer.config.n_samples) != (config.polar.n_rays, config.polar.n_samples):
-        raise ValueError(f"weights: the scorer takes {scorer.config.n_rays} x {scorer.config.n_samples} polar images, "
-                         f"config.polar gives {config.polar.n_rays} x {config.polar.n_samples}")
-    profiles = polar_profiles(levels, circles, resolution_m, x_scale, config.polar)
     score = scorer.score(profiles, circles[:, 2])
-    keep = score >= config.candidate_min_score
-    circles, profiles, score = circles[keep], profiles[keep], score[keep]
-    ground = _ground_circles(circles, x_scale)
-    groups = [g for g in nms_groups(ground, score, config.nms_iou) if score[g[0]] >= config.min_confidence]
-    first = np.array([g[0] for g in groups], dtype=int)
-    spread = np.array([_weighted_spread(ground[g], score[g]) for g in groups]).reshape(-1, 2)
-    best = circles[first]
-    unit = best[:, 2] * fresh_depth_ratio(best[:, 2] * resolution_m)
-    radial = profiles[first].mean(axis=1) * unit[:, None]  # pixel-height units
-    rim_band = slice(config.polar.n_samples // 3, 2 * config.polar.n_samples // 3)  # 0.67-1.33 radii
-    depth = radial[:, rim_band].max(axis=1) - radial[:, : config.polar.n_samples // 6].min(axis=1)
-    out = pd.DataFrame({
-        "image_col_px": best[:, 0], "image_row_px": best[:, 1], "image_diameter_px": best[:, 2],
-        "depth_px": depth, "sigma_xy_px": spread[:, 0], "sigma_diameter_px": spread[:, 1],
-        "sigma_depth_px": profiles[first].std(axis=1)[:, rim_band].mean(axis=1) * unit,
-        "confidence": score[first],
-    }, columns=DETECTION_COLUMNS)
+    out = select_craters(circles, profiles, score, resolution_m, config, x_scale)
     LOG.info("%s: %d craters", source, len(out))
     return out
 

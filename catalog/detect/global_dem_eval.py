@@ -21,28 +21,62 @@ import pandas as pd
 from catalog.atomic import write_text_atomic
 from catalog.detect.eval_sets import lola_scene
 from catalog.detect.global_dem import (
+    DEFAULT_SCORER_WEIGHTS,
     GlobalDemConfig,
+    circle_hypotheses,
     detect_global_dem_craters,
     prepare_global_height,
+    select_craters,
 )
+from catalog.detect.global_dem_model import ScorerEnsemble, load_scorer, scorer_info
 from catalog.detect.grid import PixelGrid
 from catalog.detect.scoring import score_scene, summarize
 
 LOG = logging.getLogger(__name__)
 
 
-def detect_lola(lola_dir: Path, config: GlobalDemConfig | None = None) -> pd.DataFrame:
+def detect_lola(lola_dir: Path, config: GlobalDemConfig | None = None, twofold: bool = False) -> pd.DataFrame:
     """Detections (raster pixels, confidence) on LDEM_4 with ``config`` (default ``GlobalDemConfig()``),
-    date-line padding removed."""
+    date-line padding removed.
+
+    ``twofold``: score every hypothesis centred in one member's training longitudes by the mean of the
+    other members of the ensemble scorer (:func:`twofold_scores`), hypotheses elsewhere not at all, so
+    the training half itself is scored by models that did not see it (the tuning measurement).
+    """
     config = config or GlobalDemConfig()
     scene = lola_scene(lola_dir, (0.0, 180.0))
     grid = PixelGrid.build(scene.dem.shape, transform=scene.transform, crs=scene.crs)
     height, x_scale, pad = prepare_global_height(scene.dem, grid)
-    found = detect_global_dem_craters(height, config, x_scale=x_scale, source=str(lola_dir / "LDEM_4.LBL"),
-                                      resolution_m=grid.resolution_m)
+    source = str(lola_dir / "LDEM_4.LBL")
+    if twofold:
+        circles, profiles = circle_hypotheses(height, config, x_scale, source, grid.resolution_m)
+        lon = np.mod((circles[:, 0] - pad + 0.5) / (grid.shape[1] / 360.0), 360.0)
+        score = twofold_scores(config.weights or DEFAULT_SCORER_WEIGHTS, profiles, circles[:, 2], lon)
+        found = select_craters(circles, profiles, score, grid.resolution_m, config, x_scale)
+    else:
+        found = detect_global_dem_craters(height, config, x_scale=x_scale, source=source,
+                                          resolution_m=grid.resolution_m)
     found["image_col_px"] -= pad
     inside = (found["image_col_px"] >= -0.5) & (found["image_col_px"] < grid.shape[1] - 0.5)
     return found[inside].reset_index(drop=True)
+
+
+def twofold_scores(weights: Path, profiles: np.ndarray, diameter_px: np.ndarray, lon_deg: np.ndarray) -> np.ndarray:
+    """Scores (k,) of hypotheses by the members of the ensemble at ``weights`` that were not trained at their
+    longitude (``lon_deg``, E, 0-360): the mean over the members whose training longitudes exclude it;
+    hypotheses outside every member's training longitudes (not part of the two-fold set) get 0."""
+    scorer = load_scorer(weights)
+    lons = [m["train_lon"] for m in scorer_info(weights).get("members", [])]
+    if not isinstance(scorer, ScorerEnsemble) or len(lons) != len(scorer.members):
+        raise ValueError(f"{weights}: two-fold scoring needs an ensemble whose members record their train_lon")
+    trained = np.array([(lon_deg >= west) & (lon_deg < east) for west, east in lons])  # (members, k)
+    total = np.zeros(len(profiles))
+    count = np.zeros(len(profiles))
+    for member, here in zip(scorer.members, trained):
+        sel = np.flatnonzero(trained.any(axis=0) & ~here)
+        total[sel] += member.score(profiles[sel], diameter_px[sel])
+        count[sel] += 1
+    return np.where(count > 0, total / np.maximum(count, 1), 0.0).astype(np.float32)
 
 
 def score_lola(found: pd.DataFrame, lola_dir: Path, lon_range: tuple[float, float]) -> dict:
@@ -109,6 +143,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--regions", default="0-90,90-180,0-180", help="comma-separated W-E longitude ranges")
     parser.add_argument("--cuts", default="0.5,0.6,0.7,0.8,0.9", help="confidence cuts to score")
     parser.add_argument("--out", type=Path, default=Path("build/bench/detect_lola.json"))
+    parser.add_argument("--twofold", action="store_true",
+                        help="score each ensemble member's training longitudes by the other members (see "
+                             "detect_lola); use with --regions covering only those longitudes, e.g. 0-90")
     parser.add_argument("--overlay", type=Path, default=None,
                         help="also write a PNG overlay of the first region at the default cut")
     args = parser.parse_args(argv)
@@ -117,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     cuts = [float(c) for c in args.cuts.split(",")]
     default = GlobalDemConfig()
     start = time.perf_counter()
-    found = detect_lola(args.lola, replace(default, weights=args.weights, min_confidence=min(cuts)))
+    found = detect_lola(args.lola, replace(default, weights=args.weights, min_confidence=min(cuts)), args.twofold)
     seconds = time.perf_counter() - start
     rows = []
     for cut in cuts:
@@ -134,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         dd = r["diameter_error_rel_median_abs"]
         print(f"{r['cut']:>5.2f} {r['lon_range'][0]:>4.0f}-{r['lon_range'][1]:<4.0f} {r['n_truth']:>7} {r['n_det']:>6} "
               f"{r['precision']:>6.3f} {r['recall']:>6.3f} {r['f1']:>6.3f} {'-' if dd is None else f'{dd:.3f}':>7}")
-    report = {"detect_seconds": seconds, "weights": str(args.weights or "default"), "rows": rows,
+    report = {"detect_seconds": seconds, "weights": str(args.weights or "default"), "twofold": args.twofold, "rows": rows,
               "load_average_1min": float(Path("/proc/loadavg").read_text().split()[0])}
     write_text_atomic(args.out, json.dumps(report, indent=2) + "\n")
     if args.overlay:

@@ -100,22 +100,49 @@ def log_diameter(diameter_px: np.ndarray) -> np.ndarray:
     return np.log(np.asarray(diameter_px, float) / 8.0).astype(np.float32)
 
 
-def save_scorer(model: RimScorer, path: Path, info: dict) -> None:
-    """Write the state dict, the :class:`ScorerConfig` and ``info`` (training provenance) to ``path``."""
+class ScorerEnsemble:
+    """Several :class:`RimScorer` of one shape whose probabilities are averaged (e.g. one per longitude
+    fold of the training data); ``score`` and ``config`` as for a single scorer."""
+
+    def __init__(self, members: list[RimScorer]) -> None:
+        if not members or len({m.config for m in members}) != 1:
+            raise ValueError("members: expected one or more scorers of one ScorerConfig")
+        self.members = list(members)
+        self.config = members[0].config
+
+    def score(self, polar: np.ndarray, diameter_px: np.ndarray, batch: int = 256, threads: int = 1) -> np.ndarray:
+        """Mean of the members' :meth:`RimScorer.score` probabilities (k,)."""
+        return np.mean([m.score(polar, diameter_px, batch, threads) for m in self.members], axis=0)
+
+
+def save_scorer(model: RimScorer | ScorerEnsemble, path: Path, info: dict) -> None:
+    """Write the state dict(s), the :class:`ScorerConfig` and ``info`` (training provenance) to ``path``."""
     from catalog.atomic import atomic_path
+    members = model.members if isinstance(model, ScorerEnsemble) else [model]
     with atomic_path(path) as tmp:
-        torch.save({"state_dict": model.state_dict(), "config": asdict(model.config),
+        torch.save({"state_dicts": [m.state_dict() for m in members], "config": asdict(model.config),
                     "info": json.loads(json.dumps(info))}, tmp)
 
 
+def scorer_info(path: Path) -> dict:
+    """The training provenance saved with the scorer at ``path`` (``info`` of :func:`save_scorer`)."""
+    return torch.load(Path(path), map_location="cpu", weights_only=True)["info"]
+
+
 @functools.lru_cache(maxsize=2)
-def load_scorer(path: Path) -> RimScorer:
-    """The scorer saved at ``path`` (cached); ``FileNotFoundError`` naming the file when it is missing."""
+def load_scorer(path: Path) -> RimScorer | ScorerEnsemble:
+    """The scorer saved at ``path`` (cached): a :class:`RimScorer`, or a :class:`ScorerEnsemble` when the
+    file holds several members; ``FileNotFoundError`` naming the file when it is missing."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: global-DEM rim scorer weights not found "
                                 "(python -m catalog.detect.global_dem_train rebuilds them)")
     bundle = torch.load(path, map_location="cpu", weights_only=True)
-    model = RimScorer(ScorerConfig(**bundle["config"]))
-    model.load_state_dict(bundle["state_dict"])
-    return model.eval()
+    config = ScorerConfig(**bundle["config"])
+    states = bundle["state_dicts"] if "state_dicts" in bundle else [bundle["state_dict"]]  # single-model files
+    members = []
+    for state in states:
+        member = RimScorer(config)
+        member.load_state_dict(state)
+        members.append(member.eval())
+    return members[0] if len(members) == 1 else ScorerEnsemble(members)

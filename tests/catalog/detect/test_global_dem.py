@@ -13,14 +13,23 @@ from catalog.detect.global_dem import (
     candidate_circles,
     detect_global_dem_craters,
     polar_profiles,
+    select_craters,
 )
 from catalog.detect.global_dem_model import (
     RimScorer,
     ScorerConfig,
+    ScorerEnsemble,
     load_scorer,
     save_scorer,
 )
-from catalog.detect.global_dem_train import _matches_any, average_precision
+from catalog.detect.global_dem_train import (
+    JitterConfig,
+    TrainConfig,
+    _matches_any,
+    average_precision,
+    jittered_circles,
+    member_lons,
+)
 from catalog.detect.matching import MatchConfig
 from catalog.detect.scale_space import ScaleSpaceConfig, depression_candidates, pyramid
 
@@ -112,6 +121,73 @@ def test_scorer_round_trip(tmp_path):
         load_scorer(tmp_path / "missing.pt")
 
 
+def test_ensemble_averages_its_members_and_round_trips(tmp_path):
+    torch.manual_seed(0)
+    config = ScorerConfig(channels=4, hidden=8)
+    a, b = RimScorer(config), RimScorer(config)
+    polar = np.random.default_rng(4).normal(size=(6, 32, 24)).astype(np.float32)
+    d = np.full(6, 10.0)
+    ensemble = ScorerEnsemble([a, b])
+    np.testing.assert_allclose(ensemble.score(polar, d), 0.5 * (a.score(polar, d) + b.score(polar, d)), rtol=1e-6)
+    save_scorer(ensemble, tmp_path / "ensemble.pt", {})
+    loaded = load_scorer(tmp_path / "ensemble.pt")
+    assert isinstance(loaded, ScorerEnsemble) and len(loaded.members) == 2
+    np.testing.assert_allclose(loaded.score(polar, d), ensemble.score(polar, d), rtol=1e-6)
+    with pytest.raises(ValueError, match="members"):
+        ScorerEnsemble([a, RimScorer(ScorerConfig())])
+
+
+def test_twofold_scores_use_the_members_that_did_not_train_there(tmp_path):
+    from catalog.detect.global_dem_eval import twofold_scores
+    torch.manual_seed(0)
+    config = ScorerConfig(channels=4, hidden=8)
+    a, b = RimScorer(config), RimScorer(config)
+    save_scorer(ScorerEnsemble([a, b]), tmp_path / "e.pt", {"members": [{"train_lon": [0.0, 45.0]},
+                                                                        {"train_lon": [45.0, 90.0]}]})
+    polar = np.random.default_rng(6).normal(size=(3, 32, 24)).astype(np.float32)
+    d = np.full(3, 10.0)
+    score = twofold_scores(tmp_path / "e.pt", polar, d, np.array([10.0, 60.0, 120.0]))
+    np.testing.assert_allclose(score, [b.score(polar[:1], d[:1])[0], a.score(polar[1:2], d[1:2])[0], 0.0], rtol=1e-6)
+    save_scorer(a, tmp_path / "single.pt", {})
+    with pytest.raises(ValueError, match="ensemble"):
+        twofold_scores(tmp_path / "single.pt", polar, d, np.zeros(3))
+
+
+def test_single_model_files_of_the_first_format_still_load(tmp_path):
+    from dataclasses import asdict
+    torch.manual_seed(0)
+    model = RimScorer(ScorerConfig(channels=4, hidden=8))
+    torch.save({"state_dict": model.state_dict(), "config": asdict(model.config), "info": {}}, tmp_path / "old.pt")
+    loaded = load_scorer(tmp_path / "old.pt")
+    assert isinstance(loaded, RimScorer)
+    polar = np.random.default_rng(5).normal(size=(2, 32, 24)).astype(np.float32)
+    np.testing.assert_allclose(loaded.score(polar, np.full(2, 9.0)), model.score(polar, np.full(2, 9.0)))
+
+
+def test_jittered_circles_stay_within_offset_and_scale_on_the_ground():
+    px_per_deg = 4.0
+    truth = np.array([[100.0, 360.0 - 0.5, 20.0],   # equator
+                      [300.0, 120.0 - 0.5, 12.0],   # 60 N: pixels half as wide on the ground
+                      [500.0, 360.0 - 0.5, 4.0],    # too small: skipped
+                      [600.0, 20.0, 30.0]])         # beyond 62 deg: skipped
+    x_scale = np.cos(np.radians(90.0 - (np.arange(720) + 0.5) / px_per_deg))
+    config = JitterConfig(per_crater=200)
+    out = jittered_circles(truth, config, x_scale, px_per_deg)
+    assert out.shape == (400, 3)
+    for k, (c, r, d) in enumerate(truth[:2]):
+        part = out[200 * k:200 * (k + 1)]
+        ground = np.hypot((part[:, 0] - c) * np.interp(part[:, 1], np.arange(720), x_scale), part[:, 1] - r)
+        assert ground.max() <= config.max_offset * d + 1e-9 and ground.max() > 0.8 * config.max_offset * d
+        assert np.all((part[:, 2] >= 0.65 * d - 1e-9) & (part[:, 2] <= 1.5 * d + 1e-9))
+    np.testing.assert_array_equal(jittered_circles(truth, config, x_scale, px_per_deg), out)  # seeded
+
+
+def test_ensemble_members_split_the_training_longitudes():
+    assert member_lons(TrainConfig()) == [(0.0, 90.0)]
+    assert member_lons(TrainConfig(members=2)) == [(0.0, 45.0), (45.0, 90.0)]
+    assert member_lons(TrainConfig(train_lon=(0.0, 60.0), members=3)) == [(0.0, 20.0), (20.0, 40.0), (40.0, 60.0)]
+
+
 def test_relief_channel_sees_shallow_craters_at_full_contrast():
     torch.manual_seed(0)
     config = ScorerConfig(relief_channel=True)
@@ -145,6 +221,24 @@ def test_average_precision_ranks():
         (1 / 2 + 2 / 3) / 2)
 
 
+def test_default_polar_images_fit_the_default_scorer():
+    polar, scorer = GlobalDemConfig().polar, ScorerConfig()
+    assert (polar.n_rays, polar.n_samples) == (scorer.n_rays, scorer.n_samples)
+    np.testing.assert_allclose(PolarConfig(n_samples=4, r_outer=2.0).radii(), [0.25, 0.75, 1.25, 1.75])
+
+
+@pytest.mark.parametrize("polar", [PolarConfig(n_samples=24, r_outer=2.0), PolarConfig()])
+def test_reported_depth_is_rim_to_floor_whatever_the_polar_reach(polar):
+    crater = (60.0, 60.0, 20.0)
+    height = crater_field((120, 120), [crater], noise=0.0)
+    circles = np.array([crater])
+    profiles = polar_profiles(pyramid(height, 12), circles, RES_M, config=polar)
+    found = select_craters(circles, profiles, np.ones(1), RES_M, GlobalDemConfig(polar=polar))
+    true_depth = 1.3 * float(fresh_depth_ratio(crater[2] * RES_M)) * crater[2]  # floor to rim crest
+    assert len(found) == 1
+    assert found["depth_px"].iloc[0] == pytest.approx(true_depth, rel=0.2)
+
+
 def test_detect_requires_resolution():
     with pytest.raises(ValueError, match="resolution_m"):
         detect_global_dem_craters(np.zeros((64, 64), np.float32), resolution_m=None)
@@ -164,7 +258,7 @@ def test_shipped_scorer_finds_fresh_craters_and_not_noise():
 @pytest.mark.slow
 @pytest.mark.skipif(not DEFAULT_SCORER_WEIGHTS.is_file(), reason="global-DEM scorer weights not built")
 def test_lola_tuning_half_scores(shared_data):
-    """LDEM_4 0-90 E (the scorer's training half, so optimistic) vs Head 2010: measured P 0.95 / R 0.75."""
+    """LDEM_4 0-90 E (the scorer's training half, so optimistic) vs Head 2010: measured P 0.92 / R 0.77 (cut 0.55)."""
     from catalog.detect.global_dem_eval import detect_lola, score_lola
     found = detect_lola(shared_data / "lola")
     scores = score_lola(found, shared_data / "lola", (0.0, 90.0))
