@@ -8,7 +8,9 @@ diameter agreement. Adding the Gaussian odometry prior gives a MAP problem solve
 Hessian (guarded Newton steps; scipy's trust-region Newton method where a guard fails);
 the inverse Hessian at the optimum is the fused covariance, which odometry then propagates to the next step (an
 iterated-EKF-like recursion). Only detection-crater pairs that can matter near the prior enter the cost. Wide
-priors go through the same global constellation search as the particle filter.
+priors go through the same global constellation search as the particle filter. Several optima (from the prior, one
+sigma around it and detection-on-crater alignments) and the all-clutter hypothesis are moment-matched into one
+Gaussian, so a posterior that is really multi-modal, or still mostly the prior, is not reported as one tight mode.
 """
 from __future__ import annotations
 
@@ -51,6 +53,20 @@ class ParametricConfig:
         one sigma around it; distinct optima of similar cost (a multi-modal posterior, e.g. two detections that fit
         two crater pairs) are collapsed into one moment-matched Gaussian instead of the nearest optimum with its
         too-tight Laplace covariance.
+    pair_starts, pair_gate_sigmas: with coarse-to-fine, also start the fit from each pose that puts one detection
+        exactly on one of its candidate craters (prior heading) when that pose lies within ``pair_gate_sigmas`` of
+        the prior (Mahalanobis, position); the ``pair_starts`` closest ones (0: none). A prior that is itself wrong
+        by 2-3 sigma (a start-up draw, or a belief pulled by a wrong match) otherwise never reaches the pose that
+        explains most detections: its basin lies beyond the prior's one-sigma starts, and the nearest optimum
+        then explains the one or two detections that agree with the prior, labels the rest clutter, and shrinks
+        the covariance around the wrong place (RSIM-like seed 3303: 16-18 m median error, never recovered).
+    clutter_hypothesis: also weigh the hypothesis that every detection of the update is clutter (the prior, see
+        ``ParametricLocalizer._all_clutter``) into the moment-matched posterior. The Laplace Gaussian of a match
+        treats its mixture term as a Gaussian likelihood everywhere, but the tempered term only rises
+        (match / clutter)^alpha ~ 20-30x above its clutter floor: with one or two detections the floor keeps
+        10-20 % of the posterior mass on the prior, which the Laplace covariance dropped (one wrong guided fit then
+        shrank a 2 m prior to 1.1 m around the wrong place, Apollo-like seed 3102). With many matched
+        detections its weight vanishes (each one costs it ~alpha x 9 nats).
     """
 
     shape_scale: float = 0.5
@@ -66,6 +82,9 @@ class ParametricConfig:
     coarse_min_ratio: float = 2.0
     mode_merge_m: float = 0.25
     mode_merge_deg: float = 0.5
+    pair_starts: int = 8
+    pair_gate_sigmas: float = 3.0
+    clutter_hypothesis: bool = True
     gate_sigmas: float = 6.0
     gate_nats: float = 10.0
     measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
@@ -226,9 +245,12 @@ class ParametricLocalizer(GlobalSearchHandoff):
         spread = self._prior_spread_m2(det)
         starts = [self.mean.copy()]
         if self.config.coarse_to_fine and spread > self.config.coarse_min_ratio * _median(cost.s2):
-            starts = [self._solve(self._cost(det, spread), self.mean.copy()), *self._prior_starts()]
-        modes = self._distinct([self._laplace(cost, self._solve(cost, x)) for x in starts])
-        self.mean, self.cov = _collapse(modes)
+            starts = [self._solve(self._cost(det, spread), self.mean.copy()), *self._prior_starts(),
+                      *self._pair_starts(cost)]
+        modes = [self._laplace(cost, self._solve(cost, x)) for x in starts]
+        if self.config.clutter_hypothesis:
+            modes.append(self._all_clutter(cost))
+        self.mean, self.cov = _collapse(self._distinct(modes))
         cost.fun(self.mean)  # responsibilities at the reported pose, not at the last optimum tried
         self._n_matched = int(np.count_nonzero(cost.p_clutter < 0.5))
 
@@ -242,6 +264,33 @@ class ParametricLocalizer(GlobalSearchHandoff):
                 x[:2] += sign * np.sqrt(evals[k]) * evecs[:, k]
                 out.append(x)
         return out
+
+    def _pair_starts(self, cost: _MixtureCost) -> list[np.ndarray]:
+        """Poses (prior heading) that put one detection on one of its candidate craters, at most ``pair_starts``
+        of them, those within ``pair_gate_sigmas`` of the prior position (Mahalanobis under the prior position
+        covariance plus the heading lever arm of that detection), closest first."""
+        cfg = self.config
+        if cfg.pair_starts <= 0:
+            return []
+        c, s = math.cos(self.mean[2]), math.sin(self.mean[2])
+        a, b = np.nonzero(np.isfinite(cost.log_w))
+        tx = cost.cx[a, b] - (c * cost.zx[a] - s * cost.zy[a])           # translation of each alignment (m)
+        ty = cost.cy[a, b] - (s * cost.zx[a] + c * cost.zy[a])
+        d = np.column_stack([tx - self.mean[0], ty - self.mean[1]])
+        lever2 = (cost.zx[a] ** 2 + cost.zy[a] ** 2) * self.cov[2, 2]
+        p = self.cov[:2, :2]
+        det2 = (p[0, 0] + lever2) * (p[1, 1] + lever2) - p[0, 1] ** 2    # each 2x2 inverted by hand: (n,)
+        maha2 = ((p[1, 1] + lever2) * d[:, 0] ** 2 - 2.0 * p[0, 1] * d[:, 0] * d[:, 1]
+                 + (p[0, 0] + lever2) * d[:, 1] ** 2) / det2
+        order = np.argsort(maha2)
+        order = order[maha2[order] <= cfg.pair_gate_sigmas**2][:cfg.pair_starts]
+        return [np.array([tx[i], ty[i], self.mean[2]]) for i in order]
+
+    def _all_clutter(self, cost: _MixtureCost) -> tuple[np.ndarray, np.ndarray, float]:
+        """The hypothesis that every detection is clutter as a mode: the prior itself, with the cost of clutter
+        terms only (its posterior mass exp(-f) sqrt(det cov) is then comparable with the Laplace modes'). A fitted
+        optimum within ``mode_merge_m`` of the prior mean has the lower cost and absorbs it (``_distinct``)."""
+        return self.mean.copy(), self.cov.copy(), -cost.alpha * len(cost.zx) * cost.log_clutter
 
     def _laplace(self, cost: _MixtureCost, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         """(mode, Laplace covariance, cost at the mode) for a minimum ``x`` of ``cost``."""

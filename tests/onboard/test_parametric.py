@@ -111,3 +111,48 @@ def test_positive_definite_check_agrees_with_eigenvalues():
         a = rng.normal(size=(3, 3))
         h = a @ a.T - rng.uniform(0, 2) * np.eye(3)
         assert _positive_definite_3x3(h) == (np.linalg.eigvalsh(h)[0] > 0)
+
+
+def _position_mahalanobis(est, x: float, y: float) -> float:
+    d = np.array([est.pose.x - x, est.pose.y - y])
+    return float(np.sqrt(d @ np.linalg.solve(est.cov[:2, :2], d)))
+
+
+@pytest.mark.parametrize("pair_starts", [0, 8])
+def test_pair_starts_reach_a_pose_beyond_the_prior_sigma(pair_starts):
+    """Truth at the origin sees 3 catalog craters; the prior is 5 m (2.5 sigma) east, where a 4th catalog crater
+    explains one detection. Without pair starts the fit stays there, confidently wrong; with them the posterior
+    covers the truth."""
+    from onboard.parametric import ParametricConfig
+    cx, cy, d = np.array([12.0, -6.0, 3.0]), np.array([2.0, 9.0, -10.0]), np.array([5.0, 6.0, 4.5])
+    cmap = CraterMap(np.r_[cx, cx[0] + 5.0], np.r_[cy, cy[0]], np.r_[d, d[0]], sigma=np.full(4, 0.2))
+    det = np.column_stack([cx, cy, d, np.full(3, 0.3)])
+    gm = ParametricLocalizer(cmap, Pose(5.0, 0.0, 0.0), (2.0, 2.0, np.deg2rad(1.0)),
+                             config=ParametricConfig(shape_scale=0.15, pair_starts=pair_starts))
+    gm.update(det)
+    m = _position_mahalanobis(gm.estimate(), 0.0, 0.0)
+    assert (m < 2.0) if pair_starts else (m > 3.0)
+
+
+def test_clutter_hypothesis_keeps_prior_mass_for_a_single_match():
+    """One detection 1.5 m from its predicted crater under a 2 m prior: the all-clutter hypothesis keeps part of
+    the posterior on the prior (smaller shift, wider covariance); with many matched detections it is irrelevant."""
+    from onboard.parametric import ParametricConfig
+    cmap = CraterMap([11.5, -30.0], [0.0, 20.0], [5.0, 6.0], sigma=[0.2, 0.2])
+    det = np.array([[10.0, 0.0, 5.0, 0.4]])
+    out = {}
+    for flag in (False, True):
+        gm = ParametricLocalizer(cmap, Pose(0.0, 0.0, 0.0), (2.0, 2.0, np.deg2rad(2.0)),
+                                 config=ParametricConfig(shape_scale=0.15, clutter_hypothesis=flag))
+        gm.update(det)
+        out[flag] = gm.estimate()
+    assert 0.0 < out[True].pose.x < out[False].pose.x
+    assert out[False].cov[0, 0] < out[True].cov[0, 0] < 4.0
+    cmap, det = _crowded_case(3)
+    for flag in (False, True):
+        gm = ParametricLocalizer(cmap, Pose(0.3, -0.2, 0.0), (1.0, 1.0, np.deg2rad(1.0)),
+                                 config=ParametricConfig(clutter_hypothesis=flag))
+        gm.update(det)
+        out[flag] = gm.estimate()
+    assert np.allclose(out[True].pose.as_array(), out[False].pose.as_array(), atol=1e-9)
+    assert np.allclose(out[True].cov, out[False].cov, atol=1e-12)
