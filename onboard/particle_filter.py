@@ -73,6 +73,16 @@ def sigma_groups(sigma: np.ndarray, ratio: float) -> list[np.ndarray]:
     return groups
 
 
+def systematic_indices(w: np.ndarray, u: float) -> np.ndarray:
+    """Systematic resampling: the index of the particle under each of the positions (u + j) / n, j = 0..n-1, on
+    the cumulative normalised weights ``w`` (u in [0, 1)), in ascending order; computed by counting the positions
+    at or below each cumulative weight instead of one binary search per position."""
+    cdf = np.cumsum(w)
+    cdf[-1] = 1.0
+    below = np.floor(cdf * len(w) - u) + 1.0
+    return np.repeat(np.arange(len(w)), np.diff(below, prepend=0.0).astype(np.int64))
+
+
 class ParticleFilter(GlobalSearchHandoff):
     """Particle filter over (x_m, y_m, heading_rad) in the map frame.
 
@@ -213,11 +223,7 @@ class ParticleFilter(GlobalSearchHandoff):
         """Systematic resampling, then a small Gaussian jitter shaped like the particle covariance."""
         w = self._weights()
         _, cov = self._moments(w)
-        cdf = np.cumsum(w)
-        cdf[-1] = 1.0
-        # the systematic positions (u + j) / n, j = 0..n-1, that fall at or below each cdf value
-        below = np.floor(cdf * self.n - self._rng.random()) + 1.0
-        idx = np.repeat(np.arange(self.n), np.diff(below, prepend=0.0).astype(np.int64))
+        idx = systematic_indices(w, self._rng.random())
         h = self.config.roughening * (4.0 / (self.n * 5.0)) ** (1.0 / 7.0)
         chol = np.linalg.cholesky(cov + np.diag([1e-8, 1e-8, 1e-10]))
         jitter = (h * chol) @ self._rng.standard_normal((3, self.n))

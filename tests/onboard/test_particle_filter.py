@@ -132,3 +132,16 @@ def test_likelihood_gather_matches_a_direct_table_lookup(cmap):
     assert got.shape == (300, 7) and got.dtype == np.float32
     assert np.mean(got == want) > 0.999   # float32 coordinates may round a point on a cell edge to the neighbour
     assert np.allclose(got, want, atol=1.0)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_systematic_indices_match_a_binary_search_per_position(seed):
+    from onboard.particle_filter import systematic_indices
+    rng = np.random.default_rng(seed)
+    w = rng.exponential(size=500) ** 3          # uneven weights, some particles drawn many times
+    w /= w.sum()
+    u = rng.random()
+    cdf = np.cumsum(w)
+    cdf[-1] = 1.0
+    want = np.searchsorted(cdf, (u + np.arange(500)) / 500)
+    assert np.array_equal(systematic_indices(w, u), want)
