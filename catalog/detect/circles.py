@@ -25,6 +25,15 @@ def circle_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return inter / (np.pi * (r1 ** 2 + r2 ** 2) - inter)
 
 
+def ball_pairs(tree: cKDTree, points: np.ndarray, radii: np.ndarray | float, return_sorted: bool | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Every (query, tree point) index pair with the tree point within ``radii`` of query ``points`` (k, 2), as
+    two flat arrays ordered by query (one ``query_ball_point`` call; ``return_sorted`` as there)."""
+    near = tree.query_ball_point(points, radii, return_sorted=return_sorted)
+    i = np.repeat(np.arange(len(points)), [len(x) for x in near])
+    return i, np.fromiter(itertools.chain.from_iterable(near), dtype=int, count=len(i))
+
+
 def overlapping_pairs(circles: np.ndarray, iou_threshold: float) -> tuple[np.ndarray, np.ndarray]:
     """All ordered pairs ``(i, j)``, ``i != j``, of ``circles`` (n, 3) with circle IoU >= ``iou_threshold``
     (computed as ``circle_iou(circles[i], circles[j])``), sorted by ``i`` then ``j``.
@@ -32,9 +41,7 @@ def overlapping_pairs(circles: np.ndarray, iou_threshold: float) -> tuple[np.nda
     One k-d tree query and one vectorised IoU: IoU >= t needs a radius ratio >= sqrt(t) and a centre distance
     below the larger radius, so each partner lies within ``radius / sqrt(t)`` of the other's centre."""
     reach = circles[:, 2] / 2.0 / np.sqrt(iou_threshold)
-    near = cKDTree(circles[:, :2]).query_ball_point(circles[:, :2], reach + 1e-9)
-    i = np.repeat(np.arange(len(circles)), [len(x) for x in near])
-    j = np.fromiter(itertools.chain.from_iterable(near), dtype=int, count=len(i))
+    i, j = ball_pairs(cKDTree(circles[:, :2]), circles[:, :2], reach + 1e-9)
     i, j = i[i != j], j[i != j]
     keep = circle_iou(circles[i], circles[j]) >= iou_threshold
     return i[keep], j[keep]

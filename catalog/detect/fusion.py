@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 from scipy.spatial import cKDTree
 
-from catalog.detect.circles import circle_iou
+from catalog.detect.circles import ball_pairs, circle_iou
 
 CIRCLE_COLUMNS = ["image_col_px", "image_row_px", "image_diameter_px"]
 #: columns that belong to the circle and come from the detector that gives it
@@ -74,9 +74,8 @@ def _assign_groups(circles: np.ndarray, codes: np.ndarray, iou_threshold: float)
         if leaders.size:
             tree = cKDTree(circles[leaders, :2])
             reach = _join_reach(circles[members, 2], circles[leaders, 2].max(), iou_threshold)
-            near = tree.query_ball_point(circles[members, :2], reach)
-            m = np.repeat(members, [len(x) for x in near])
-            lead = np.fromiter(itertools.chain.from_iterable(near), dtype=int, count=len(m))  # positions in leaders
+            k, lead = ball_pairs(tree, circles[members, :2], reach)   # lead: positions in leaders
+            m = members[k]
             iou = circle_iou(circles[m], circles[leaders[lead]])
             best = np.lexsort((lead, -iou, m))  # per member: largest IoU, then the earliest crater
             first = best[np.r_[True, m[best][1:] != m[best][:-1]]] if best.size else best

@@ -1,14 +1,12 @@
 """From network output to circles: heatmap peaks, regression read-out, cross-level circle NMS."""
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
 from torch.nn import functional as F
 
-from catalog.detect.circles import circle_iou
+from catalog.detect.circles import ball_pairs, circle_iou
 from catalog.detect.cnn.preprocess import level_to_input_px
 
 
@@ -44,9 +42,7 @@ def circle_nms(circles: np.ndarray, iou_threshold: float) -> np.ndarray:
     order = np.argsort(-circles[:, 3], kind="stable")
     rank = np.empty(n, dtype=int)
     rank[order] = np.arange(n)
-    near = cKDTree(circles[:, :2]).query_ball_point(circles[:, :2], circles[:, 2], return_sorted=False)
-    i = np.repeat(np.arange(n), [len(x) for x in near])
-    j = np.fromiter(itertools.chain.from_iterable(near), dtype=int, count=len(i))
+    i, j = ball_pairs(cKDTree(circles[:, :2]), circles[:, :2], circles[:, 2], return_sorted=False)
     pair = (i != j) & (circles[i, 2] >= circles[j, 2])  # each pair from its larger circle (ties: twice)
     i, j = i[pair], j[pair]
     i, j = np.where(rank[i] < rank[j], i, j), np.where(rank[i] < rank[j], j, i)  # i outranks j
