@@ -114,7 +114,7 @@ class _MixtureCost:
                  prior_mean: np.ndarray, prior_info: np.ndarray, data_weight: float = 1.0) -> None:
         self.zx, self.zy = z[:, 0].copy(), z[:, 1].copy()                  # (k,) rover frame, m
         self.cx, self.cy = cat_xy[..., 0].copy(), cat_xy[..., 1].copy()    # (k, M) map frame, m
-        self.s2 = s2                                                        # (k, M) m^2
+        self.median_s2 = _median(s2[np.isfinite(log_w)]) if np.isfinite(log_w).any() else 1.0  # real pairs, m^2
         self.inv_s2 = 1.0 / s2
         self.neg_inv_s2 = -self.inv_s2
         self.log_w = log_w - np.log(2.0 * np.pi * s2)      # (k, M): log weight and Gaussian normaliser
@@ -244,7 +244,7 @@ class ParametricLocalizer(GlobalSearchHandoff):
             return
         spread = self._prior_spread_m2(det)
         starts = [self.mean.copy()]
-        if self.config.coarse_to_fine and spread > self.config.coarse_min_ratio * _median(cost.s2):
+        if self.config.coarse_to_fine and spread > self.config.coarse_min_ratio * cost.median_s2:
             starts = [self._solve(self._cost(det, spread), self.mean.copy()), *self._prior_starts(),
                       *self._pair_starts(cost)]
         modes = [self._laplace(cost, self._solve(cost, x)) for x in starts]

@@ -156,3 +156,11 @@ def test_clutter_hypothesis_keeps_prior_mass_for_a_single_match():
         out[flag] = gm.estimate()
     assert np.allclose(out[True].pose.as_array(), out[False].pose.as_array(), atol=1e-9)
     assert np.allclose(out[True].cov, out[False].cov, atol=1e-12)
+
+
+def test_median_mixture_variance_ignores_padding():
+    """The coarse-to-fine trigger compares against the median variance of real pairs, not of padded slots."""
+    log_w = np.array([[0.0, -np.inf, -np.inf], [0.0, 0.0, -np.inf]])
+    s2 = np.array([[9.0, 1.0, 1.0], [16.0, 25.0, 1.0]])
+    cost = _MixtureCost(np.zeros((2, 2)), np.zeros((2, 3, 2)), log_w, s2, 1e-5, np.zeros(3), np.eye(3))
+    assert cost.median_s2 == 16.0
