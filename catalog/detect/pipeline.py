@@ -54,8 +54,9 @@ class DetectConfig:
         mostly idles; the cores are used by ``workers`` instead).
     workers: threads of the detection (2, the cores of the machine it was tuned on): the classical detectors
         are one task and every CNN network pass (one per inference tile and test-time symmetry) another, all
-        on one pool, so both cores stay busy until the last pass (torch, OpenCV and NumPy release the GIL);
-        the results do not depend on it (docs/benchmarks/detect_cnn.md, round 4).
+        on one pool, so both cores stay busy until the last pass (torch, OpenCV and NumPy release the GIL); the
+        image rim fit after fusion splits the craters over as many threads; the results do not depend on it
+        (docs/benchmarks/detect_cnn.md, round 4).
     cnn_beside_classical: queue the CNN passes behind the classical task, so they run beside it (True); False
         runs the whole CNN first.
     cnn_candidate_confidence: the CNN reports detections from this calibrated confidence (0.2); those
@@ -202,11 +203,12 @@ def _measure_depths(fused: pd.DataFrame, dem: np.ndarray | None, image: np.ndarr
     return measured.depth_px, measured.sigma_px
 
 
-def _refine_in_image(fused: pd.DataFrame, image: np.ndarray, azimuth: float, config: ImageRimConfig
-                     ) -> pd.DataFrame:
-    """Fused craters with their circle (and its sigmas) replaced by the image rim fit where it was accepted."""
+def _refine_in_image(fused: pd.DataFrame, image: np.ndarray, azimuth: float, config: ImageRimConfig,
+                     workers: int = 1) -> pd.DataFrame:
+    """Fused craters with their circle (and its sigmas) replaced by the image rim fit where it was accepted
+    (fitted on ``workers`` threads)."""
     circles = fused[["image_col_px", "image_row_px", "image_diameter_px"]].to_numpy(float)
-    fit = fit_image_rims(image, circles, azimuth, config)
+    fit = fit_image_rims(image, circles, azimuth, config, workers=workers)
     out = fused.copy()
     ok = fit.ok
     out.loc[ok, "image_col_px"], out.loc[ok, "image_row_px"] = fit.col[ok], fit.row[ok]
@@ -281,7 +283,7 @@ def detect_craters(image: np.ndarray | None = None, dem: np.ndarray | None = Non
     sun_for_rim = sun_azimuth_deg if config.image_rim_needs_sun else azimuth
     if method == "fused" and image is not None and sun_for_rim is not None and config.image_rim is not None \
             and len(fused):
-        fused = _refine_in_image(fused, image, sun_for_rim, config.image_rim)
+        fused = _refine_in_image(fused, image, sun_for_rim, config.image_rim, config.workers)
     depth_px, sigma_depth_px = _measure_depths(fused, dem, image, grid, azimuth, incidence,
                                                sun_incidence_deg is not None, config)
     diameter_px = fused["image_diameter_px"].to_numpy(float)

@@ -10,6 +10,7 @@ outputs are in level-0 pixels along a column, so the diameter is metric x resolu
 from __future__ import annotations
 
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import cv2
@@ -18,6 +19,8 @@ import numpy as np
 from catalog.detect.scale_space import pyramid
 
 _REMAP_ROWS = 32000
+#: fewest craters per worker thread of :func:`fit_image_rims` (smaller shares are not worth a thread)
+_MIN_CHUNK = 256
 
 
 @dataclass(frozen=True)
@@ -87,8 +90,15 @@ def _sample_profiles(levels: list[np.ndarray], circles: np.ndarray, config: RimC
         idx = np.flatnonzero(level == lv)
         scale = 2.0 ** lv
         rho = radius[idx, None, None] * frac[None, None, :]
-        cols = (circles[idx, 0, None, None] + rho * np.cos(theta)[None, :, None] / xs[idx, None, None]) / scale
-        rows = (circles[idx, 1, None, None] - rho * np.sin(theta)[None, :, None]) / scale
+        # (centre + rho cos / x_scale) / scale and (centre - rho sin) / scale, in place (one temporary each)
+        cols = rho * np.cos(theta)[None, :, None]
+        if x_scale is not None:
+            cols /= xs[idx, None, None]
+        cols += circles[idx, 0, None, None]
+        cols /= scale
+        rows = rho * np.sin(theta)[None, :, None]
+        np.subtract(circles[idx, 1, None, None], rows, out=rows)
+        rows /= scale
         # cv2.remap maps must stay below 32767 rows: one row per ray, in chunks
         map_x = cols.reshape(-1, config.n_samples).astype(np.float32)
         map_y = rows.reshape(-1, config.n_samples).astype(np.float32)
@@ -271,10 +281,12 @@ def _crest_radii(g: np.ndarray, rho: np.ndarray, radius0: np.ndarray, window_fra
     frac = rho / radius0[:, None]
     window = (frac[:, :-1] >= window_frac[0]) & (frac[:, 1:] <= window_frac[1])      # (k, n_samples - 1)
     rise = np.diff(g, axis=2)
-    steepest = np.argmax(np.where(window[:, None, :] & np.isfinite(rise), rise, -np.inf), axis=2)
+    rise[~(window[:, None, :] & np.isfinite(rise))] = -np.inf
+    steepest = np.argmax(rise, axis=2).astype(np.int16)
     up = (g[..., :-1] <= 0) & (g[..., 1:] > 0) & window[:, None, :]
-    index = np.arange(up.shape[2])
-    distance = np.where(up, np.abs(index[None, None, :] - steepest[..., None]), np.iinfo(np.int32).max)
+    # the upward crossing nearest to the steepest rise (ties: the inner one); int16 is plenty for sample indices
+    distance = np.abs(np.arange(up.shape[2], dtype=np.int16)[None, None, :] - steepest[..., None])
+    distance[~up] = np.iinfo(np.int16).max
     j = np.argmin(distance, axis=2)
     found = np.take_along_axis(up, j[..., None], axis=2)[..., 0]
     g0 = np.take_along_axis(g, j[..., None], axis=2)[..., 0]
@@ -286,14 +298,34 @@ def _crest_radii(g: np.ndarray, rho: np.ndarray, radius0: np.ndarray, window_fra
 
 
 def fit_image_rims(image: np.ndarray | list[np.ndarray], circles: np.ndarray, sun_azimuth_deg: float,
-                   config: ImageRimConfig = ImageRimConfig()) -> RimFit:
+                   config: ImageRimConfig = ImageRimConfig(), workers: int = 1) -> RimFit:
     """Fit rims around guesses ``circles`` (k, 3: col, row, diameter px) in a nadir ``image`` (any numeric
     dtype, row 0 = north) lit from ``sun_azimuth_deg`` (clockwise from north, towards the sun); ``image`` may
     instead be the pyramid of :func:`image_levels`. Each iteration starts from the last accepted fit; ``ok``
     marks craters with an accepted fit in any iteration (their circle is the last accepted one; the others
-    keep the guess). Depth fields of the result are NaN."""
+    keep the guess). Depth fields of the result are NaN.
+
+    ``workers``: threads that fit contiguous shares of the craters (NumPy and OpenCV release the GIL); every
+    crater is fitted on its own, so the result does not depend on it. Call it from one thread at a time: the
+    warning filters it sets for its workers are process-wide.
+    """
     levels = image if isinstance(image, list) else image_levels(image, config)
-    current = np.asarray(circles, float).reshape(-1, 3).copy()
+    current = np.asarray(circles, float).reshape(-1, 3)
+    chunks = np.array_split(np.arange(len(current)), max(1, min(int(workers), len(current) // _MIN_CHUNK)))
+    with warnings.catch_warnings():  # rays entirely off the raster give all-NaN slices: handled in the fit
+        warnings.simplefilter("ignore", RuntimeWarning)
+        if len(chunks) == 1:
+            return _fit_image_rims_serial(levels, current, sun_azimuth_deg, config)
+        with ThreadPoolExecutor(max_workers=len(chunks)) as pool:
+            fits = list(pool.map(lambda idx: _fit_image_rims_serial(levels, current[idx], sun_azimuth_deg, config),
+                                 chunks))
+    return RimFit(**{name: np.concatenate([getattr(f, name) for f in fits]) for name in RimFit.__dataclass_fields__})
+
+
+def _fit_image_rims_serial(levels: list[np.ndarray], circles: np.ndarray, sun_azimuth_deg: float,
+                           config: ImageRimConfig) -> RimFit:
+    """:func:`fit_image_rims` on the pyramid ``levels`` in this thread (warnings already silenced)."""
+    current = circles.copy()
     ok = np.zeros(len(current), bool)
     sigma_centre = np.full(len(current), np.nan)
     sigma_diameter = np.full(len(current), np.nan)
@@ -311,25 +343,24 @@ def fit_image_rims(image: np.ndarray | list[np.ndarray], circles: np.ndarray, su
 
 def _fit_image_once(levels: list[np.ndarray], circles: np.ndarray, sun_azimuth_deg: float,
                     config: ImageRimConfig) -> RimFit:
-    """One image rim fit around each circle (see :func:`fit_image_rims`)."""
+    """One image rim fit around each circle (see :func:`fit_image_rims`; all-NaN slices of rays off the raster
+    are handled here, their warnings silenced by the caller)."""
     rim = config.rim
-    with warnings.catch_warnings():  # rays entirely off the raster give all-NaN slices: handled below
-        warnings.simplefilter("ignore", RuntimeWarning)
-        profiles, rho, pixel = _sample_profiles(levels, circles, rim, None, remove_tilt=False)
-        radius0 = circles[:, 2] / 2.0
-        frac = np.linspace(0.0, rim.r_outer, rim.n_samples)          # sample radii / guessed radius, every crater
-        ring = (frac >= config.flat_annulus[0]) & (frac <= config.flat_annulus[1])
-        level = np.nanmedian(profiles[:, :, ring].reshape(len(circles), rim.n_rays * int(ring.sum())), axis=1)
-        theta = np.linspace(0.0, 2.0 * np.pi, rim.n_rays, endpoint=False)
-        cos_sun = np.cos(theta - np.radians(90.0 - sun_azimuth_deg))   # ray angles: counter-clockwise from east
-        g = (profiles - level[:, None, None]) * np.sign(cos_sun)[None, :, None]
-        rim_r, valid = _crest_radii(g, rho, radius0, config.window)
-        on_axis = np.abs(cos_sun) >= np.cos(np.radians(config.max_sun_angle_deg))
-        valid &= on_axis[None, :] & np.isfinite(level)[:, None]
-        cx, cy, r, w, residual = _robust_circle(rim_r, valid, rim.n_rays)
-        in_window = (frac >= config.window[0]) & (frac <= config.window[1])
-        swing = np.nanmax(g[:, :, in_window], axis=2) - np.nanmin(g[:, :, in_window], axis=2)
-        contrast = np.nanmedian(np.where(on_axis[None, :], swing, np.nan), axis=1)
+    profiles, rho, pixel = _sample_profiles(levels, circles, rim, None, remove_tilt=False)
+    radius0 = circles[:, 2] / 2.0
+    frac = np.linspace(0.0, rim.r_outer, rim.n_samples)          # sample radii / guessed radius, every crater
+    ring = (frac >= config.flat_annulus[0]) & (frac <= config.flat_annulus[1])
+    level = np.nanmedian(profiles[:, :, ring].reshape(len(circles), rim.n_rays * int(ring.sum())), axis=1)
+    theta = np.linspace(0.0, 2.0 * np.pi, rim.n_rays, endpoint=False)
+    cos_sun = np.cos(theta - np.radians(90.0 - sun_azimuth_deg))   # ray angles: counter-clockwise from east
+    g = (profiles - level[:, None, None]) * np.sign(cos_sun)[None, :, None]
+    rim_r, valid = _crest_radii(g, rho, radius0, config.window)
+    on_axis = np.abs(cos_sun) >= np.cos(np.radians(config.max_sun_angle_deg))
+    valid &= on_axis[None, :] & np.isfinite(level)[:, None]
+    cx, cy, r, w, residual = _robust_circle(rim_r, valid, rim.n_rays)
+    in_window = (frac >= config.window[0]) & (frac <= config.window[1])
+    swing = np.nanmax(g[:, :, in_window], axis=2) - np.nanmin(g[:, :, in_window], axis=2)
+    contrast = np.nanmedian(np.where(on_axis[None, :], swing, np.nan), axis=1)
     n_used = w.sum(axis=1)
     valid_fraction = valid.sum(axis=1) / max(int(on_axis.sum()), 1)
     step = rho[:, 1] - rho[:, 0]

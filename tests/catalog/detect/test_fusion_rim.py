@@ -1,6 +1,8 @@
 """Fused-circle refinement by the image rim fit, and the geometry provenance it leaves."""
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -77,3 +79,19 @@ def test_detect_gives_the_same_craters_on_one_worker_or_two(beside: bool):
     one = detect_craters(image=image, resolution_m=RES, config=DetectConfig(workers=1), **sun)
     assert len(two) >= 1
     pd.testing.assert_frame_equal(one, two)
+
+
+def test_image_rim_fit_on_threads_equals_the_serial_fit():
+    image, col, row, d_px = _one_crater_image(16.0, 0.3, 135.0, 70.0)
+    rng = np.random.default_rng(3)
+    n = 700                                                   # several worker shares, some rays off the raster
+    guesses = np.column_stack([rng.uniform(-5, image.shape[1] + 5, n), rng.uniform(-5, image.shape[0] + 5, n),
+                               rng.uniform(6, 40, n)])
+    guesses[0] = (col + 1.0, row, 0.9 * d_px)
+    filters_before = list(warnings.filters)
+    serial = fit_image_rims(image, guesses, 135.0, workers=1)
+    threaded = fit_image_rims(image, guesses, 135.0, workers=3)
+    assert warnings.filters == filters_before
+    assert serial.ok[0] and 0 < serial.ok.sum() < n
+    for name in serial.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(threaded, name), getattr(serial, name), err_msg=name)
