@@ -12,7 +12,10 @@ detector and estimator it
   of detections with one kernel width, so far stereo detections would otherwise count as much as near ones);
 - re-starts the estimator from a wide prior (a global constellation search) when the gate has rejected every
   detection of several consecutive scans: the estimate then no longer explains what the rover sees
-  (``RecoveryConfig``).
+  (``RecoveryConfig``);
+- watches whether the estimate keeps explaining the detections (a CUSUM test, ``IntegrityConfig``) and widens
+  the belief around it when it does not: an estimator can be confidently wrong while the gate still passes
+  detections, because the prior-guided fits are started where the wrong belief predicts craters.
 """
 from __future__ import annotations
 
@@ -79,6 +82,38 @@ class RecoveryConfig:
 
 
 @dataclass(frozen=True)
+class IntegrityConfig:
+    """Integrity monitor: a CUSUM test (Page 1954) of "the estimate is wrong" against "it is right".
+
+    After each update every detection of the scan counts as explained (the estimator matched it to a catalog
+    crater, ``Estimate.n_matched``) or not (gated out, or left to clutter). A correct estimate explains a detection
+    with probability ``p_explained_ok``, a wrong one with ``p_explained_wrong`` (chance matches, and prior-guided
+    fits placed by the wrong belief). The log-likelihood ratio of the two is summed over detections and floored at
+    0; above ``threshold_nats`` the estimator is re-started around its own estimate with every 1-sigma at least
+    ``inflate_sigma_m`` / ``inflate_sigma_deg`` (a local re-acquisition: the gate and the prior-guided search open
+    up around the estimate, the estimators' multi-start and pair starts apply), and the sum restarts from 0.
+    Defaults from the tuning drives (``pipelines.bench.onboard_traverses --seed-offset 10000``): 87-99 % of the
+    detections were explained per drive while tracking correctly, 44 % after a parametric matcher had diverged.
+    With 0.9 / 0.45 an unexplained detection adds 1.7 nats and an explained one removes 0.7, so three unexplained
+    detections and none explained in one scan, or a run of scans explaining under ~70 %, trigger it. On the 9
+    lidar tuning drives x 2 estimators it fired once (parametric, RSIM-like seed 13203: heading 3-sigma 12.3 ->
+    6.2 deg, median 0.65 -> 0.49 m); the other 17 runs were identical without it.
+    """
+
+    enabled: bool = True
+    p_explained_ok: float = 0.9
+    p_explained_wrong: float = 0.45
+    threshold_nats: float = 5.0
+    inflate_sigma_m: float = 5.0
+    inflate_sigma_deg: float = 10.0
+
+    def evidence(self, n_explained: int, n_unexplained: int) -> float:
+        """Log-likelihood ratio (nats) of a wrong against a correct estimate for one scan's detections."""
+        return (n_explained * float(np.log(self.p_explained_wrong / self.p_explained_ok))
+                + n_unexplained * float(np.log((1.0 - self.p_explained_wrong) / (1.0 - self.p_explained_ok))))
+
+
+@dataclass(frozen=True)
 class LocalizerConfig:
     """Settings of the onboard cycle.
 
@@ -97,7 +132,8 @@ class LocalizerConfig:
         Gaussians are 0.15 x radius wide, not the paper's radius / 2: that is 2-4 m for 5-15 m craters, several
         times the measured detection + catalog error (~0.6 m), so matches barely moved a 2 m prior and blind
         detections of craters missing from the catalog pulled it off (0.15 chosen on drive seeds 11-13).
-    gate, recovery: detection gating and lost-track recovery (see their classes).
+    gate, recovery, integrity: detection gating, lost-track recovery and the integrity monitor (see their
+        classes).
     lidar, stereo: detector settings.
     """
 
@@ -115,6 +151,7 @@ class LocalizerConfig:
     parametric: ParametricConfig = field(default_factory=lambda: ParametricConfig(shape_scale=0.15))
     gate: GateConfig = field(default_factory=GateConfig)
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
+    integrity: IntegrityConfig = field(default_factory=IntegrityConfig)
     lidar: LidarDetectorConfig = field(default_factory=LidarDetectorConfig)
     stereo: StereoDetectorConfig = field(default_factory=StereoDetectorConfig)
 
@@ -132,7 +169,8 @@ class CycleResult:
     """Output of one cycle: the pose estimate, the detections found (rover frame) and which of them passed the
     gate into the estimator (``used``, bool per detection), the cycle cost (ms of CPU time of this process for
     detection + estimator update: the cost on one core, unaffected by other load on the machine), whether the
-    catalog window was reloaded and whether the estimator was re-started (lost-track recovery) in this cycle."""
+    catalog window was reloaded, whether the estimator was re-started (lost-track recovery) and whether the
+    integrity monitor widened the belief in this cycle."""
 
     estimate: Estimate
     detections: CraterDetections
@@ -140,6 +178,7 @@ class CycleResult:
     cycle_ms: float
     window_reloaded: bool
     recovered: bool = False
+    widened: bool = False
 
 
 def gate_detections(dets: CraterDetections, predicted: Estimate, cmap: CraterMap, gate: GateConfig) -> np.ndarray:
@@ -181,6 +220,7 @@ class Localizer:
         self.cmap = self._load_window(prior.x, prior.y)
         self.estimator = self._make_estimator(prior, prior_sigma)
         self._rejected_scans = 0
+        self._cusum = 0.0       # integrity evidence (nats) that the estimate is wrong
 
     # -- catalog window -----------------------------------------------------------------------------------------
     def _load_window(self, x: float, y: float) -> CraterMap:
@@ -222,6 +262,29 @@ class Localizer:
         self.estimator = self._make_estimator(est.pose, (rec.reinit_sigma_m, rec.reinit_sigma_m,
                                                          float(np.radians(rec.reinit_sigma_deg))))
         self._rejected_scans = 0
+        self._cusum = 0.0
+
+    def _check_integrity(self, n_detections: int, used: np.ndarray) -> bool:
+        """Add this scan's evidence to the integrity CUSUM (``IntegrityConfig``); when it crosses the threshold,
+        re-start the estimator around its estimate with the inflated sigmas. Returns whether it did."""
+        cfg = self.config.integrity
+        est = self.estimator.estimate()
+        if not cfg.enabled or not n_detections or est.status != "tracking":
+            return False
+        explained = min(est.n_matched, n_detections) if used.any() else 0
+        self._cusum = max(0.0, self._cusum + cfg.evidence(explained, n_detections - explained))
+        if self._cusum <= cfg.threshold_nats:
+            return False
+        sigma = np.sqrt(np.diag(est.cov))
+        widened = (max(sigma[0], cfg.inflate_sigma_m), max(sigma[1], cfg.inflate_sigma_m),
+                   max(sigma[2], float(np.radians(cfg.inflate_sigma_deg))))
+        log.warning("integrity: the estimate near (%.1f, %.1f) no longer explains the detections (%.1f nats); "
+                    "widening it to %.0f m / %.0f deg", est.pose.x, est.pose.y, self._cusum, widened[0],
+                    np.degrees(widened[2]))
+        self.estimator = self._make_estimator(est.pose, widened)
+        self._cusum = 0.0
+        self._rejected_scans = 0
+        return True
 
     # -- one cycle ------------------------------------------------------------------------------------------------
     def estimate(self) -> Estimate:
@@ -244,7 +307,8 @@ class Localizer:
         return dets.select(dets.confidence >= self.config.min_confidence)
 
     def _fuse(self, dets: CraterDetections, predicted: Estimate) -> tuple[np.ndarray, bool]:
-        """Gate ``dets`` against the catalog, update the estimator; returns (used mask, recovered)."""
+        """Gate ``dets`` against the catalog, update the estimator; returns (used mask, recovered by the
+        lost-track recovery)."""
         cfg = self.config
         tracking = predicted.status == "tracking"
         used = (gate_detections(dets, predicted, self.cmap, cfg.gate) if cfg.gate.enabled and tracking
@@ -278,5 +342,7 @@ class Localizer:
             self._reload(predicted)
         dets = self._detect(predicted, scan, stereo)
         used, recovered = self._fuse(dets, predicted)
+        widened = not recovered and self._check_integrity(len(dets), used)
         return CycleResult(estimate=self.estimator.estimate(), detections=dets, used=used,
-                           cycle_ms=1e3 * (time.process_time() - t0), window_reloaded=reloaded, recovered=recovered)
+                           cycle_ms=1e3 * (time.process_time() - t0), window_reloaded=reloaded, recovered=recovered,
+                           widened=widened)

@@ -13,7 +13,11 @@ Diagnostics: ``*_after_fix`` = the same percentiles from the first step whose ow
 the prior's (``fix_step``); ``heading_bound_3sigma_median_deg`` = the median over steps of 3x the posterior
 Cramer-Rao bound of heading (``onboard.crb.PosteriorCRB`` on the true poses, with the odometry model and the
 catalog craters that the used detections matched, at their reported sigmas): what the detections and odometry
-allow at best.
+allow at best. Per step, ``steps_<sensor>_<localizer>.csv`` also holds the estimate's position 1-sigma, its
+position NEES against the truth (chi-square with 2 degrees of freedom when the covariance is honest),
+``n_matched`` (detections the estimator explains by a catalog crater), ``n_used_unexplained`` (used detections that
+no catalog crater lies within 2 m of when placed with the TRUE pose: false alarms or wrong fits that the gate let
+in; evaluation only) and ``widened`` (the integrity monitor re-started the estimator around its estimate).
 """
 from __future__ import annotations
 
@@ -150,14 +154,19 @@ def replay(catalog_dir: Path, sim_dir: Path, poses: pd.DataFrame, sensor: str, e
         est = res.estimate
         truth = Pose(row.x_m, row.y_m, row.heading_rad)
         used = res.detections.select(res.used)
+        err = np.array([est.pose.x - row.x_m, est.pose.y - row.y_m])
         rows.append({"step": int(row.step), "x_m": est.pose.x, "y_m": est.pose.y, "heading_rad": est.pose.heading,
                      "heading_std_deg": float(np.degrees(np.sqrt(est.cov[2, 2]))),
+                     "position_std_m": est.position_std_m,
+                     "position_nees": float(err @ np.linalg.solve(est.cov[:2, :2], err)),
+                     "n_used_unexplained": int(np.sum(bound.match(truth, used)[0] >= bound.match_m)),
                      "status": est.status, "n_detections": len(res.detections), "n_used": len(used),
+                     "n_matched": est.n_matched,
                      "n_guided": int(np.sum(res.detections.catalog_id >= 0)), "cycle_ms": res.cycle_ms,
-                     "window_reloaded": res.window_reloaded, "recovered": res.recovered,
+                     "window_reloaded": res.window_reloaded, "recovered": res.recovered, "widened": res.widened,
                      "tile_reads": loc.tiles.reads, "tiles_held": len(loc.tiles.tile_ids),
                      "heading_bound_3sigma_deg": bound.step(truth, odo, used),
-                     "position_err_m": float(np.hypot(est.pose.x - row.x_m, est.pose.y - row.y_m)),
+                     "position_err_m": float(np.hypot(err[0], err[1])),
                      "heading_err_deg": float(np.degrees(abs(wrap_angle(est.pose.heading - row.heading_rad))))})
     return pd.DataFrame(rows)
 
@@ -189,15 +198,22 @@ class HeadingBound:
         self.crb = PosteriorCRB(np.diag(np.square(_prior_sigma(config))), motion)
         self.prev: Pose | None = None
 
+    def match(self, truth: Pose, dets: Any) -> tuple[np.ndarray, np.ndarray]:
+        """(distance m, catalog index) of the nearest catalog crater to each detection placed with the true pose;
+        distance inf where the catalog is empty."""
+        if not len(dets) or self.tree is None:
+            return np.full(len(dets), np.inf), np.zeros(len(dets), dtype=int)
+        return self.tree.query(rover_to_map(truth, np.column_stack([dets.x_forward_m, dets.y_left_m])))
+
     def step(self, truth: Pose, odometry: tuple[float, float, float], used: Any) -> float:
         """Advance by one step (odometry from the previous true pose, then the used detections); returns the
         3-sigma heading bound (deg)."""
         if self.prev is not None:
             self.crb.predict(self.prev, *odometry)
         self.prev = truth
-        if len(used) and self.tree is not None:
-            dist, j = self.tree.query(rover_to_map(truth, np.column_stack([used.x_forward_m, used.y_left_m])))
-            ok = dist < self.match_m
+        dist, j = self.match(truth, used)
+        ok = dist < self.match_m
+        if ok.any():
             sigma = np.hypot(np.nan_to_num(used.sigma_m[ok], nan=self.default_sigma_m), self.cat["sigma"][j[ok]])
             self.crb.update(truth, np.column_stack([self.cat["x"][j[ok]], self.cat["y"][j[ok]]]), sigma)
         return float(3.0 * np.degrees(np.sqrt(self.crb.cov[2, 2])))

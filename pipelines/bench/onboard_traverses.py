@@ -60,9 +60,13 @@ REPEAT_SEED_STEP = 100   # repeat k of a drive uses the drive's seed + k * REPEA
 
 
 def run_drives(site: str | None, names: list[str], build_root: Path,
-               sensors: tuple[str, ...] | None = None, repeats: int = 1) -> dict[str, Any]:
+               sensors: tuple[str, ...] | None = None, repeats: int = 1, seed_offset: int = 0) -> dict[str, Any]:
     """Run the named drives of ``DRIVES`` on ``site`` (default: each drive's own, ``DRIVE_SITES``) with
     ``sensors`` (default each drive's own); returns {drive: traverse summary + wall seconds}.
+
+    ``seed_offset`` is added to every drive seed: 0 = the report seeds (31xx-33xx with 3 repeats); another offset
+    gives a disjoint seed set (tuning, or a fresh held-out set), keyed as without it; its traverse outputs go
+    to ``traverse_bench_s<offset>/`` instead of ``traverse_bench/``.
 
     ``repeats`` > 1 drives each route again with other seeds (odometry noise, sensor noise, initial-pose draw and
     the random part of the route): the extra runs are keyed ``<drive>_r<k>``, and ``<drive>_pooled`` holds, per
@@ -87,13 +91,13 @@ def run_drives(site: str | None, names: list[str], build_root: Path,
             continue
         base = DRIVES[name] if sensors is None else dataclasses.replace(DRIVES[name], sensors=sensors)
         drive_site = site or DRIVE_SITES[name]
+        bench_dir = build_root / drive_site / ("traverse_bench" + (f"_s{seed_offset}" if seed_offset else ""))
         runs = []
         for k in range(repeats):
             key = name if k == 0 else f"{name}_r{k}"
-            config = dataclasses.replace(base, seed=base.seed + k * REPEAT_SEED_STEP)
+            config = dataclasses.replace(base, seed=base.seed + seed_offset + k * REPEAT_SEED_STEP)
             t0 = time.perf_counter()
-            summary = run_traverse(drive_site, config, build_root,
-                                   out_dir=build_root / drive_site / "traverse_bench" / key)
+            summary = run_traverse(drive_site, config, build_root, out_dir=bench_dir / key)
             out[key] = {**summary, "wall_s": time.perf_counter() - t0}
             runs.append(summary)
             print(f"\n{key} (seed {config.seed}): {config.steps} x {config.step_m:g} m\n"
@@ -130,6 +134,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sensors", default=None, help="comma list of lidar,stereo (default: each drive's own)")
     parser.add_argument("--repeats", type=int, default=1,
                         help="drive each route this many times with other held-out seeds (default: %(default)s)")
+    parser.add_argument("--seed-offset", type=int, default=0,
+                        help="added to every drive seed (default: %(default)s = the report seeds); e.g. 10000 for "
+                             "tuning seeds that no report uses")
     parser.add_argument("--build-root", type=Path, default=BUILD_ROOT)
     parser.add_argument("--out", type=Path, default=OUT_JSON)
     args = parser.parse_args(argv)
@@ -142,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
         sensors = None if args.sensors is None else tuple(s for s in args.sensors.split(",") if s)
         if args.repeats < 1:
             raise ValueError(f"--repeats: need >= 1, got {args.repeats}")
-        result = run_drives(args.site, names, args.build_root, sensors, args.repeats)
+        result = run_drives(args.site, names, args.build_root, sensors, args.repeats, args.seed_offset)
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

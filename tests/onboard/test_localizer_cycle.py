@@ -18,7 +18,8 @@ from catalog.db.writer import CatalogConfig
 from onboard import CraterMap, Estimate, Pose
 from onboard.detect.types import CraterDetections
 from onboard.geometry import map_to_rover
-from onboard.localizer import GateConfig, Localizer, LocalizerConfig, RecoveryConfig, gate_detections
+from onboard.localizer import (GateConfig, IntegrityConfig, Localizer, LocalizerConfig, RecoveryConfig,
+                              gate_detections)
 from onboard.tiles import TileCache, TileCatalog
 
 TRUE_POSE = Pose(40.0, -30.0, np.deg2rad(20.0))
@@ -158,3 +159,32 @@ def test_recovery_restarts_wide_after_unexplained_scans(catalog_dir):
     assert not first.recovered and not first.used.any() and first.estimate.status == "tracking"
     second = loc.step((1.0, 0.0, 0.0), scan=np.zeros((0, 3)))
     assert second.recovered and second.estimate.status == "lost"
+
+
+def test_integrity_evidence_is_negative_for_explained_and_positive_for_unexplained_detections():
+    cfg = IntegrityConfig()
+    assert cfg.evidence(3, 0) < 0.0 < cfg.evidence(0, 1)
+    assert cfg.evidence(0, 0) == 0.0
+    assert cfg.evidence(2, 1) == pytest.approx(2 * cfg.evidence(1, 0) + cfg.evidence(0, 1))
+
+
+@pytest.mark.parametrize("estimator", ["pf", "parametric"])
+def test_integrity_monitor_widens_a_belief_that_explains_nothing_and_leaves_a_good_one(catalog_dir, scan,
+                                                                                      estimator):
+    # recovery off, so only the integrity monitor can react to detections that no catalog crater explains
+    cfg = LocalizerConfig(estimator=estimator, seed=2, recovery=RecoveryConfig(enabled=False))
+    good = Localizer(catalog_dir, TRUE_POSE, SIGMA, cfg)
+    assert not any(good.step((0.0, 0.0, 0.0), scan=scan).widened for _ in range(4))
+
+    lost = Localizer(catalog_dir, TRUE_POSE, SIGMA, cfg)
+    nowhere = _dets([(15.0, 15.0, 30.0, 0.5), (-15.0, 12.0, 25.0, 0.5)])   # 3.4 nats of evidence per scan
+    lost._detect = lambda *args: nowhere
+    results = [lost.step((0.0, 0.0, 0.0), scan=np.zeros((0, 3))) for _ in range(3)]
+    assert [r.widened for r in results] == [False, True, False]     # the sum restarts after widening
+    assert results[1].estimate.position_std_m >= cfg.integrity.inflate_sigma_m
+
+    off = Localizer(catalog_dir, TRUE_POSE, SIGMA,
+                    LocalizerConfig(estimator=estimator, seed=2, recovery=RecoveryConfig(enabled=False),
+                                    integrity=IntegrityConfig(enabled=False)))
+    off._detect = lambda *args: nowhere
+    assert not any(off.step((0.0, 0.0, 0.0), scan=np.zeros((0, 3))).widened for _ in range(3))

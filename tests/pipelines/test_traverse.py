@@ -56,6 +56,12 @@ def test_traverse_writes_summary_and_plots(build_root, sensors):
             assert 0 < m["heading_bound_3sigma_median_deg"] <= 3 * grown + 1e-6
             assert 5.0 < m["distance_m"] < 7.0
     assert summary["lidar"]["pf"] == on_disk["lidar"]["pf"]
+    steps = pd.read_csv(out / "steps_lidar_pf.csv")
+    assert len(steps) == cfg.steps + 1
+    assert (steps.position_nees >= 0).all() and (steps.position_std_m > 0).all()
+    # the stand-in catalog is the truth, so what the gate let in lies on catalog craters under the true pose
+    assert (steps.n_used_unexplained <= steps.n_used).all() and steps.n_used.sum() > steps.n_used_unexplained.sum()
+    assert steps.n_matched.ge(0).all() and not steps.widened.any()
     for png in ("traverse.png", "error_vs_distance.png"):
         assert (out / png).stat().st_size > 10_000
 

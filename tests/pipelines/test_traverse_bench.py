@@ -61,3 +61,16 @@ def test_repeats_use_new_seeds_and_pool_per_sensor_and_localizer(tmp_path, monke
     assert pooled["position_err_median_m"]["median"] == 2.0 and pooled["position_err_p997_m"]["max"] == 6.0
     assert out["apollo_pooled"]["n_runs"] == 3 and "stereo" not in out["apollo_pooled"]
     assert main(["--drives", "apollo", "--repeats", "0", "--build-root", str(tmp_path)]) == 2
+
+
+def test_seed_offset_shifts_every_seed_and_the_output_folder(tmp_path, monkeypatch):
+    _fake_built_site(tmp_path, "demo")
+    calls = []
+    monkeypatch.setattr(onboard_traverses, "run_traverse",
+                        lambda site, config, root, out_dir: calls.append((config.seed, out_dir)) or {})
+    monkeypatch.setattr(onboard_traverses, "format_traverse_table", lambda summary: "")
+    onboard_traverses.run_drives(None, ["apollo"], tmp_path, repeats=2, seed_offset=10000)
+    base = DRIVES["apollo"].seed
+    assert [seed for seed, _ in calls] == [base + 10000, base + 10100]
+    assert [out.relative_to(tmp_path).as_posix() for _, out in calls] == [
+        "demo/traverse_bench_s10000/apollo", "demo/traverse_bench_s10000/apollo_r1"]
