@@ -73,6 +73,9 @@ class TraverseRunConfig:
         should not look past the end of the simulated terrain and catalog).
     odometry_drift / heading_noise_deg_per_m: the simulated odometry's 1-sigma errors (fraction of the distance;
         deg per metre driven), also the localizers' motion model.
+    converged_std_m: the localizer counts as converged from the first step whose own position 1-sigma is at most
+        this (m; half the default prior's): ``position_err_p997_converged_m`` is the 3-sigma error from there on,
+        which leaves out the start-up steps whose error is the initial draw before any crater was in view.
     """
 
     steps: int = 30
@@ -89,6 +92,7 @@ class TraverseRunConfig:
     margin_m: float = 10.0
     odometry_drift: float = 0.02
     heading_noise_deg_per_m: float = 0.2
+    converged_std_m: float = 1.0
 
     def __post_init__(self) -> None:
         if set(self.sensors) - set(SENSORS) or set(self.localizers) - set(LOCALIZERS):
@@ -222,12 +226,15 @@ class HeadingBound:
 def path_metrics(poses: pd.DataFrame, run: pd.DataFrame, dr: np.ndarray, config: TraverseRunConfig
                  ) -> dict[str, float | None]:
     """The summary metrics of one replay against the dead-reckoning poses ``dr`` (see the module docstring);
-    the after-fix values are None when the estimator never reached its fix."""
+    the after-fix and converged values are None when the estimator never reached its fix / convergence."""
     dist = float(np.sum(np.hypot(np.diff(poses.x_m), np.diff(poses.y_m))))
     last = poses.iloc[-1]
     fixed = np.flatnonzero(run.heading_std_deg.to_numpy() <= 0.5 * config.prior_sigma_deg)
     fix_step = int(fixed[0]) if len(fixed) else len(run)
     after = run.iloc[fix_step:]
+    converged = np.flatnonzero(run.position_std_m.to_numpy() <= config.converged_std_m)
+    converged_step = int(converged[0]) if len(converged) else len(run)
+    settled = run.position_err_m.iloc[converged_step:]
     return {"position_err_median_m": float(np.median(run.position_err_m)),
             "position_err_p997_m": float(np.percentile(run.position_err_m, 99.7)),
             "heading_err_p997_deg": float(np.percentile(run.heading_err_deg, 99.7)),
@@ -238,6 +245,8 @@ def path_metrics(poses: pd.DataFrame, run: pd.DataFrame, dr: np.ndarray, config:
             "fix_step": fix_step,
             "position_err_p997_after_fix_m": float(np.percentile(after.position_err_m, 99.7)) if len(after) else None,
             "heading_err_p997_after_fix_deg": float(np.percentile(after.heading_err_deg, 99.7)) if len(after) else None,
+            "converged_step": converged_step,
+            "position_err_p997_converged_m": float(np.percentile(settled, 99.7)) if len(settled) else None,
             "heading_bound_3sigma_median_deg": float(np.median(run.heading_bound_3sigma_deg)),
             "detections_per_step": float(run.n_detections.mean()),
             "used_per_step": float(run.n_used.mean()),
@@ -331,7 +340,7 @@ def run_traverse(site_name: str, config: TraverseRunConfig = TraverseRunConfig()
 def format_traverse_table(summary: dict[str, Any]) -> str:
     """Render the traverse summary (per sensor, per localizer) as a fixed-width text table."""
     header = (f"{'sensor':<8} {'localizer':<11} {'median m':>9} {'3-sigma m':>10} {'head 3s deg':>12} "
-              f"{'after fix':>10} {'bound':>6} {'dead-reck m':>12} {'dist m':>8} {'cycle ms':>9}")
+              f"{'after fix':>10} {'bound':>6} {'3s conv m':>10} {'dead-reck m':>12} {'dist m':>8} {'cycle ms':>9}")
     rows = [header, "-" * len(header)]
     def num(value: float | None, width: int) -> str:
         return f"{value:>{width}.2f}" if value is not None else f"{'-':>{width}}"
@@ -344,9 +353,11 @@ def format_traverse_table(summary: dict[str, Any]) -> str:
                         f"{m['position_err_p997_m']:>10.2f} {m['heading_err_p997_deg']:>12.2f} "
                         f"{num(m.get('heading_err_p997_after_fix_deg'), 10)} "
                         f"{num(m.get('heading_bound_3sigma_median_deg'), 6)} "
+                        f"{num(m.get('position_err_p997_converged_m'), 10)} "
                         f"{m['dead_reckoning_final_m']:>12.2f} {m['distance_m']:>8.0f} {m['cycle_ms_median']:>9.1f}")
     rows.append("head 3s = 3-sigma (p99.7) heading error over all steps; after fix = from the first step whose heading "
-                "1-sigma halved; bound = median 3-sigma posterior Cramer-Rao bound of heading (deg)")
+                "1-sigma halved; bound = median 3-sigma posterior Cramer-Rao bound of heading (deg); 3s conv = "
+                "3-sigma position error from the first step whose position 1-sigma <= converged_std_m")
     return "\n".join(rows)
 
 

@@ -21,7 +21,7 @@ from sim.traverse import TraverseConfig, simulate_path
 KEYS = {"position_err_median_m", "position_err_p997_m", "heading_err_p997_deg", "dead_reckoning_final_m",
         "distance_m", "cycle_ms_median"}
 DIAGNOSTICS = {"fix_step", "heading_err_p997_after_fix_deg", "heading_bound_3sigma_median_deg", "tile_reads",
-               "recoveries", "window_reloads", "used_per_step"}
+               "recoveries", "window_reloads", "used_per_step", "converged_step", "position_err_p997_converged_m"}
 
 
 @pytest.fixture(scope="module")
@@ -49,6 +49,10 @@ def test_traverse_writes_summary_and_plots(build_root, sensors):
             assert KEYS | DIAGNOSTICS <= set(m)
             assert 0 <= m["position_err_median_m"] <= m["position_err_p997_m"] < 20.0
             assert m["tile_reads"] >= 1 and 0 <= m["fix_step"] <= cfg.steps + 1
+            if m["position_err_p997_converged_m"] is None:
+                assert m["converged_step"] == cfg.steps + 1
+            else:
+                assert m["converged_step"] <= cfg.steps and 0 <= m["position_err_p997_converged_m"] < 20.0
             # the bound can only be looser than the prior grown by the odometry heading noise of every step
             # (drift per metre, and the turn-proportional term for turns up to 3 sigma)
             per_step = np.hypot(cfg.step_m * cfg.heading_noise_deg_per_m, cfg.odometry_drift * 3 * cfg.turn_sigma_deg)
