@@ -85,19 +85,22 @@ class RecoveryConfig:
 class IntegrityConfig:
     """Integrity monitor: a CUSUM test (Page 1954) of "the estimate is wrong" against "it is right".
 
-    After each update every detection of the scan counts as explained (the estimator matched it to a catalog
-    crater, ``Estimate.n_matched``) or not (gated out, or left to clutter). A correct estimate explains a detection
-    with probability ``p_explained_ok``, a wrong one with ``p_explained_wrong`` (chance matches, and prior-guided
-    fits placed by the wrong belief). The log-likelihood ratio of the two is summed over detections and floored at
+    After each update every detection that passed the gate counts as explained (the estimator matched it to a
+    catalog crater, ``Estimate.n_matched``) or not (left to clutter). Gated-out detections do not count: most are
+    craters the catalog lacks (about half of the detectable ones on the demo site), and a scan of nothing but
+    gated-out detections is the lost-track recovery's case. A correct estimate explains a used detection with
+    probability ``p_explained_ok``, a wrong one with ``p_explained_wrong`` (chance matches, and prior-guided fits
+    placed by the wrong belief). The log-likelihood ratio of the two is summed over detections and floored at
     0; above ``threshold_nats`` the estimator is re-started around its own estimate with every 1-sigma at least
     ``inflate_sigma_m`` / ``inflate_sigma_deg`` (a local re-acquisition: the gate and the prior-guided search open
     up around the estimate, the estimators' multi-start and pair starts apply), and the sum restarts from 0.
     Defaults from the tuning drives (``pipelines.bench.onboard_traverses --seed-offset 10000``): 87-99 % of the
     detections were explained per drive while tracking correctly, 44 % after a parametric matcher had diverged.
-    With 0.9 / 0.45 an unexplained detection adds 1.7 nats and an explained one removes 0.7, so three unexplained
-    detections and none explained in one scan, or a run of scans explaining under ~70 %, trigger it. On the 9
+    With 0.9 / 0.45 an unexplained used detection adds 1.7 nats and an explained one removes 0.7, so three
+    unexplained and none explained in one scan, or a run of scans explaining under ~70 %, trigger it. On the 9
     lidar tuning drives x 2 estimators it fired once (parametric, RSIM-like seed 13203: heading 3-sigma 12.3 ->
-    6.2 deg, median 0.65 -> 0.49 m); the other 17 runs were identical without it.
+    6.2 deg, median 0.65 -> 0.49 m); the other 17 runs were identical without it. Counting gated-out detections
+    too made it fire twice on the demo drive while the PF was 0.2 m from the truth (3-sigma 0.99 -> 2.04 m).
     """
 
     enabled: bool = True
@@ -264,15 +267,16 @@ class Localizer:
         self._rejected_scans = 0
         self._cusum = 0.0
 
-    def _check_integrity(self, n_detections: int, used: np.ndarray) -> bool:
+    def _check_integrity(self, used: np.ndarray) -> bool:
         """Add this scan's evidence to the integrity CUSUM (``IntegrityConfig``); when it crosses the threshold,
         re-start the estimator around its estimate with the inflated sigmas. Returns whether it did."""
         cfg = self.config.integrity
         est = self.estimator.estimate()
-        if not cfg.enabled or not n_detections or est.status != "tracking":
+        n_used = int(np.count_nonzero(used))
+        if not cfg.enabled or not n_used or est.status != "tracking":
             return False
-        explained = min(est.n_matched, n_detections) if used.any() else 0
-        self._cusum = max(0.0, self._cusum + cfg.evidence(explained, n_detections - explained))
+        explained = min(est.n_matched, n_used)
+        self._cusum = max(0.0, self._cusum + cfg.evidence(explained, n_used - explained))
         if self._cusum <= cfg.threshold_nats:
             return False
         sigma = np.sqrt(np.diag(est.cov))
@@ -342,7 +346,7 @@ class Localizer:
             self._reload(predicted)
         dets = self._detect(predicted, scan, stereo)
         used, recovered = self._fuse(dets, predicted)
-        widened = not recovered and self._check_integrity(len(dets), used)
+        widened = not recovered and self._check_integrity(used)
         return CycleResult(estimate=self.estimator.estimate(), detections=dets, used=used,
                            cycle_ms=1e3 * (time.process_time() - t0), window_reloaded=reloaded, recovered=recovered,
                            widened=widened)

@@ -6,6 +6,7 @@ temporary directory); the pipelines localize against the catalog that ``make map
 from __future__ import annotations
 
 import shutil
+from dataclasses import replace
 
 import numpy as np
 import pandas as pd
@@ -171,20 +172,26 @@ def test_integrity_evidence_is_negative_for_explained_and_positive_for_unexplain
 @pytest.mark.parametrize("estimator", ["pf", "parametric"])
 def test_integrity_monitor_widens_a_belief_that_explains_nothing_and_leaves_a_good_one(catalog_dir, scan,
                                                                                       estimator):
-    # recovery off, so only the integrity monitor can react to detections that no catalog crater explains
-    cfg = LocalizerConfig(estimator=estimator, seed=2, recovery=RecoveryConfig(enabled=False))
+    # recovery off, so only the integrity monitor can react; the gate off, so that detections no catalog crater
+    # explains reach the estimator (used), which leaves them to clutter
+    cfg = LocalizerConfig(estimator=estimator, seed=2, recovery=RecoveryConfig(enabled=False),
+                          gate=GateConfig(enabled=False))
     good = Localizer(catalog_dir, TRUE_POSE, SIGMA, cfg)
     assert not any(good.step((0.0, 0.0, 0.0), scan=scan).widened for _ in range(4))
 
-    lost = Localizer(catalog_dir, TRUE_POSE, SIGMA, cfg)
     nowhere = _dets([(15.0, 15.0, 30.0, 0.5), (-15.0, 12.0, 25.0, 0.5)])   # 3.4 nats of evidence per scan
+    lost = Localizer(catalog_dir, TRUE_POSE, SIGMA, cfg)
     lost._detect = lambda *args: nowhere
     results = [lost.step((0.0, 0.0, 0.0), scan=np.zeros((0, 3))) for _ in range(3)]
+    assert all(r.used.all() for r in results)
     assert [r.widened for r in results] == [False, True, False]     # the sum restarts after widening
     assert results[1].estimate.position_std_m >= cfg.integrity.inflate_sigma_m
 
-    off = Localizer(catalog_dir, TRUE_POSE, SIGMA,
-                    LocalizerConfig(estimator=estimator, seed=2, recovery=RecoveryConfig(enabled=False),
-                                    integrity=IntegrityConfig(enabled=False)))
+    # gated-out detections (craters the catalog lacks, as far as the gate can tell) are no evidence
+    gated = Localizer(catalog_dir, TRUE_POSE, SIGMA, replace(cfg, gate=GateConfig()))
+    gated._detect = lambda *args: nowhere
+    assert not any(gated.step((0.0, 0.0, 0.0), scan=np.zeros((0, 3))).widened for _ in range(3))
+
+    off = Localizer(catalog_dir, TRUE_POSE, SIGMA, replace(cfg, integrity=IntegrityConfig(enabled=False)))
     off._detect = lambda *args: nowhere
     assert not any(off.step((0.0, 0.0, 0.0), scan=np.zeros((0, 3))).widened for _ in range(3))
