@@ -38,13 +38,14 @@ TARGETS = [
 ]
 
 
-def run_scene(scene: Scene, method: str) -> tuple[ScoredSet, dict[str, ScoredSet], float]:
-    """Detect on one scene and score it against ``truth_keep`` and each ``extra_truth_keep`` subset; returns
-    those scored sets and the detection wall time (s)."""
+def run_scene(scene: Scene, method: str, config: DetectConfig = DetectConfig()
+              ) -> tuple[ScoredSet, dict[str, ScoredSet], float]:
+    """Detect on one scene (with ``config``) and score it against ``truth_keep`` and each ``extra_truth_keep``
+    subset; returns those scored sets and the detection wall time (s)."""
     start = time.perf_counter()
     found = detect_craters(image=scene.image, dem=scene.dem, resolution_m=None if scene.crs else scene.resolution_m,
                            sun_azimuth_deg=scene.sun_azimuth_deg, sun_incidence_deg=scene.sun_incidence_deg,
-                           method=method, transform=scene.transform, crs=scene.crs)
+                           method=method, transform=scene.transform, crs=scene.crs, config=config)
     elapsed = time.perf_counter() - start
     det = found[["image_col_px", "image_row_px", "image_diameter_px"]].to_numpy(float)
     det_keep = det[:, 2] >= scene.min_det_px
@@ -62,12 +63,12 @@ def run_scene(scene: Scene, method: str) -> tuple[ScoredSet, dict[str, ScoredSet
     return score(scene.truth_keep), {k: score(keep) for k, keep in scene.extra_truth_keep.items()}, elapsed
 
 
-def evaluate_section(scenes: Iterable[Scene], method: str, name: str) -> dict:
-    """Score ``method`` on every scene; the summary adds per-scene F1, timings and, under ``truth_sets``, the
-    summary against each of the scenes' ``extra_truth_keep`` subsets."""
+def evaluate_section(scenes: Iterable[Scene], method: str, name: str, config: DetectConfig = DetectConfig()) -> dict:
+    """Score ``method`` (with ``config``) on every scene; the summary adds per-scene F1, timings and, under
+    ``truth_sets``, the summary against each of the scenes' ``extra_truth_keep`` subsets."""
     scored, per_scene, extra = [], [], {}
     for scene in scenes:
-        s, others, elapsed = run_scene(scene, method)
+        s, others, elapsed = run_scene(scene, method, config)
         one = summarize([s])
         per_scene.append({"scene": scene.name, "f1": one["f1"], "precision": one["precision"],
                           "recall": one["recall"], "seconds": round(elapsed, 2), **scene.info})
@@ -176,6 +177,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sim-seed0", type=int, default=SIM_SEED0,
                         help=f"first held-out sim seed (default {SIM_SEED0}; seeds below 1000 were used for tuning)")
     parser.add_argument("--sim-sites", type=int, default=None, help="number of sim sites (default 6, --quick 2)")
+    parser.add_argument("--weights", type=Path, default=None,
+                        help="CNN weights (a crater_cnn.pt beside its config.json) for the sim and nac sections "
+                             "(default: models/crater_cnn)")
     parser.add_argument("--truth-overlay", default=None, metavar="PNG",
                         help="also write the first sim site's image with its scored (green) and dropped (red) truth")
     args = parser.parse_args(argv)
@@ -184,23 +188,26 @@ def main(argv: list[str] | None = None) -> int:
     wanted = set(args.sections.split(","))
     n_sim, n_terrain = (2, 3) if args.quick else (6, 10)
     n_sim = args.sim_sites if args.sim_sites is not None else n_sim
-    fused = "fused" if load_cnn()[0] is not None else "classical"
+    config = DetectConfig(cnn_weights=args.weights)
+    fused = "fused" if load_cnn(args.weights)[0] is not None else "classical"
     if fused == "classical":
         LOG.warning("CNN weights absent: 'fused' sections run the classical detectors only")
-    report: dict = {"quick": args.quick, "fused_method": fused}
+    report: dict = {"quick": args.quick, "fused_method": fused,
+                    "weights": None if args.weights is None else str(args.weights)}
     if args.truth_overlay:
         write_truth_overlay(next(sim_scenes(1, seed0=args.sim_seed0)), args.truth_overlay)
         LOG.info("wrote %s", args.truth_overlay)
     if "sim" in wanted:
         report["sim_seeds"] = [args.sim_seed0, args.sim_seed0 + n_sim - 1]
-        report["sim_fused_image"] = evaluate_section(sim_scenes(n_sim, seed0=args.sim_seed0), fused, "sim")
+        report["sim_fused_image"] = evaluate_section(sim_scenes(n_sim, seed0=args.sim_seed0), fused, "sim",
+                                                     config)
         report["sim_fused_image_dtm"] = evaluate_section(sim_scenes(n_sim, with_dtm=True, seed0=args.sim_seed0),
-                                                         fused, "sim+dtm")
+                                                         fused, "sim+dtm", config)
     nac_dir = SHARED_DATA / "lro_nac_ce4" / "train"
     if "nac" in wanted and nac_dir.is_dir():
         tiles = nac_val_tiles(REPO_ROOT)
         report["nac_tiles"] = tiles
-        report["nac_fused"] = evaluate_section(nac_scenes(nac_dir, tiles), fused, "nac")
+        report["nac_fused"] = evaluate_section(nac_scenes(nac_dir, tiles), fused, "nac", config)
         if fused != "classical":
             report["nac_classical"] = evaluate_section(nac_scenes(nac_dir, tiles), "classical", "nac")
     lola_dir = SHARED_DATA / "lola"

@@ -10,6 +10,7 @@ make the run reproducible; ``--minutes`` caps wall time for experiments (then it
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import logging
 import sys
@@ -24,7 +25,8 @@ import torch
 from catalog.atomic import atomic_path, write_text_atomic
 from catalog.detect.cnn import validate
 from catalog.detect.cnn.calibration import Calibration, fit_calibration
-from catalog.detect.cnn.detector import CnnDetector, InferenceConfig, bundle_config, native_bfloat16
+from catalog.detect.cnn.distill import TtaTeacher, distill_loss
+from catalog.detect.cnn.detector import CnnDetector, InferenceConfig, bundle_config, load_bundle, native_bfloat16
 from catalog.detect.cnn.loss import crater_loss
 from catalog.detect.cnn.model import CraterNet, ModelConfig
 from catalog.detect.cnn.nac import DEFAULT_NAC_DIR, VALIDATION_TILES, load_nac_sources, nac_tile_names
@@ -48,6 +50,16 @@ class TrainConfig:
     bfloat16: forward pass under bfloat16 autocast where the CPU computes it natively (AVX512-BF16 /
         AMX), loss and weights in float32 (True: ~1.7x faster steps; float32 where the CPU lacks it, which
         changes the weights slightly).
+    distill_steps: steps of the self-distillation stage after the ``steps`` above (0 = none): the network
+        trained so far becomes a frozen teacher whose ``distill_symmetries``-averaged output the student
+        (warm-started from it) learns in one pass (``cnn.distill``), beside the label loss. Not adopted: from
+        the committed weights (NAC validation F1 0.801 with 8/4 symmetries, 0.773 in one pass), float32
+        students scored 0.764 in one pass (1500 steps, lr 1e-3, weight 1, half real patches), 0.772 (800
+        steps, lr 3e-4, real only) and 0.773 (600 steps, the defaults below): no better than one pass.
+    distill_lr: peak learning rate of that stage's one-cycle schedule (3e-4).
+    distill_weight: weight of the distillation loss against the label loss (4.0).
+    distill_symmetries: symmetries the teacher averages (8, the level-0 test-time augmentation it replaces).
+    distill_nac_fraction: share of real patches in the distillation stage (1.0, as the fine-tune it follows).
     """
 
     steps: int = 6000
@@ -57,6 +69,48 @@ class TrainConfig:
     weight_decay: float = 1e-4
     seed: int = 0
     bfloat16: bool = True
+    distill_steps: int = 0
+    distill_lr: float = 3e-4
+    distill_weight: float = 4.0
+    distill_symmetries: int = 8
+    distill_nac_fraction: float = 1.0
+
+
+def _optimise(net: CraterNet, sampler: PatchSampler, config: TrainConfig, steps: int, lr: float,
+              nac_fraction: Callable[[int], float | None], teacher: TtaTeacher | None,
+              minutes: float | None) -> dict:
+    """``steps`` AdamW steps (one-cycle to ``lr``) of ``net`` on sampler batches (real share per step from
+    ``nac_fraction``), with the distillation loss when a ``teacher`` is given; returns the training log."""
+    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=config.weight_decay)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=0.1)
+    use_bf16 = config.bfloat16 and native_bfloat16()
+    start, history, running = time.monotonic(), [], []
+    net.train()
+    for step in range(steps):
+        batch = sampler.batch(config.batch, nac_fraction=nac_fraction(step))
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=use_bf16):
+            output = net(batch["image"])
+        loss, parts = crater_loss(output.float(), batch)
+        if teacher is not None:
+            soft, soft_parts = distill_loss(output.float(), teacher(batch["image"]), (batch["heat"] >= 1.0).sum())
+            loss, parts = loss + config.distill_weight * soft, {**parts, **soft_parts}
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        running.append(parts)
+        if (step + 1) % 100 == 0 or step + 1 == steps:
+            mean = {k: float(np.mean([r[k] for r in running])) for k in running[0]}
+            elapsed = time.monotonic() - start
+            history.append({"step": step + 1, "elapsed_s": round(elapsed, 1), **mean})
+            log.info("step %d/%d  %s  %.0f s", step + 1, steps, "  ".join(f"{k} {v:.3f}" for k, v in mean.items()),
+                     elapsed)
+            running = []
+            if minutes is not None and elapsed > 60.0 * minutes:
+                log.warning("stopping at step %d: --minutes %.1f reached", step + 1, minutes)
+                break
+    net.eval()
+    return {"steps_run": step + 1, "train_seconds": round(time.monotonic() - start, 1), "history": history}
 
 
 def train_network(sampler: PatchSampler, model_config: ModelConfig, config: TrainConfig,
@@ -64,34 +118,22 @@ def train_network(sampler: PatchSampler, model_config: ModelConfig, config: Trai
     """Optimise a fresh network on ``sampler`` batches; returns it (eval mode) and a training log."""
     torch.manual_seed(config.seed)
     net = CraterNet(model_config)
-    opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=config.lr, total_steps=config.steps, pct_start=0.1)
     finetune_from = int(config.steps * (1.0 - config.finetune_fraction))
-    use_bf16 = config.bfloat16 and native_bfloat16()
-    start, history, running = time.monotonic(), [], []
-    net.train()
-    for step in range(config.steps):
-        batch = sampler.batch(config.batch, nac_fraction=1.0 if step >= finetune_from else None)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=use_bf16):
-            output = net(batch["image"])
-        loss, parts = crater_loss(output.float(), batch)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        sched.step()
-        running.append(parts)
-        if (step + 1) % 100 == 0 or step + 1 == config.steps:
-            mean = {k: float(np.mean([r[k] for r in running])) for k in running[0]}
-            elapsed = time.monotonic() - start
-            history.append({"step": step + 1, "elapsed_s": round(elapsed, 1), **mean})
-            log.info("step %d/%d  heat %.3f  regression %.3f  %.0f s", step + 1, config.steps,
-                     mean["heat"], mean["regression"], elapsed)
-            running = []
-            if minutes is not None and elapsed > 60.0 * minutes:
-                log.warning("stopping at step %d: --minutes %.1f reached", step + 1, minutes)
-                break
-    net.eval()
-    return net, {"steps_run": step + 1, "train_seconds": round(time.monotonic() - start, 1), "history": history}
+    train_log = _optimise(net, sampler, config, config.steps, config.lr,
+                          lambda step: 1.0 if step >= finetune_from else None, None, minutes)
+    return net, train_log
+
+
+def distill_network(teacher_net: CraterNet, sampler: PatchSampler, config: TrainConfig,
+                    minutes: float | None = None) -> tuple[CraterNet, dict]:
+    """Self-distillation stage (see :class:`TrainConfig`): a copy of ``teacher_net`` trained for
+    ``config.distill_steps`` to reproduce the teacher's symmetry-averaged output; returns it (eval mode) and a log."""
+    torch.manual_seed(config.seed + 1)
+    teacher = TtaTeacher(teacher_net, config.distill_symmetries)
+    student = copy.deepcopy(teacher_net)
+    train_log = _optimise(student, sampler, config, config.distill_steps, config.distill_lr,
+                          lambda step: config.distill_nac_fraction, teacher, minutes)
+    return student, train_log
 
 
 def calibrate(weights: Path, val_sources: list[Source], inference: InferenceConfig,
@@ -130,6 +172,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--bfloat16", action=argparse.BooleanOptionalAction, default=TrainConfig.bfloat16,
                         help="bfloat16 autocast forward pass where the CPU has it natively (default: on, how the "
                              "committed weights were trained; --no-bfloat16 for float32)")
+    parser.add_argument("--distill-steps", type=int, default=TrainConfig.distill_steps,
+                        help="steps of the self-distillation stage after the training steps (see TrainConfig)")
+    parser.add_argument("--init", type=Path, default=None,
+                        help="experiments: skip the training steps and distil from these weights (a crater_cnn.pt)")
+    parser.add_argument("--tta-symmetries", type=int, default=InferenceConfig.tta_symmetries,
+                        help="test-time symmetries on level 0 stored in config.json and calibrated for")
+    parser.add_argument("--tta-coarse-symmetries", type=int, default=InferenceConfig.tta_coarse_symmetries,
+                        help="the same on the coarser levels")
     parser.add_argument("--quick", action="store_true", help="smoke run: 200 steps, 4 synthetic images")
     parser.add_argument("--minutes", type=float, default=None, help="wall-time cap (breaks reproducibility)")
     parser.add_argument("--threads", type=int, default=1,
@@ -140,8 +190,16 @@ def main(argv: list[str] | None = None) -> int:
     for name in ("steps", "threads"):
         if getattr(args, name) < 1:
             parser.error(f"--{name}: must be >= 1, got {getattr(args, name)}")
-    if args.sim_images < 0:
-        parser.error(f"--sim-images: must be >= 0, got {args.sim_images}")
+    for name in ("sim_images", "distill_steps"):
+        if getattr(args, name) < 0:
+            parser.error(f"--{name.replace('_', '-')}: must be >= 0, got {getattr(args, name)}")
+    if args.init is not None and args.distill_steps == 0:
+        parser.error("--init: needs --distill-steps > 0")
+    try:
+        inference = InferenceConfig(tta_symmetries=args.tta_symmetries,
+                                    tta_coarse_symmetries=args.tta_coarse_symmetries)
+    except ValueError as exc:
+        parser.error(str(exc))
     torch.set_num_threads(args.threads)
     try:
         names = nac_tile_names(args.nac_dir)
@@ -153,14 +211,25 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    config = TrainConfig(steps=200 if args.quick else args.steps, seed=args.seed, bfloat16=args.bfloat16)
-    model_config, sampler_config, inference, synth = ModelConfig(), SamplerConfig(), InferenceConfig(), SynthConfig()
+    config = TrainConfig(steps=200 if args.quick else args.steps, seed=args.seed, bfloat16=args.bfloat16,
+                         distill_steps=min(args.distill_steps, 100) if args.quick else args.distill_steps)
+    model_config, sampler_config, synth = ModelConfig(), SamplerConfig(), SynthConfig()
     sim_seeds = range(min(args.sim_images, 4) if args.quick else args.sim_images)
     sim_sources = load_synthetic(sim_seeds, args.cache, synth)
     sampler = PatchSampler(train_sources + sim_sources, model_config, sampler_config, seed=config.seed)
     log.info("training on %d NAC tiles and %d synthetic images; validation tiles %s", len(train_sources),
              len(sim_sources), ", ".join(VALIDATION_TILES))
-    net, train_log = train_network(sampler, model_config, config, args.minutes)
+    if args.init is None:
+        net, train_log = train_network(sampler, model_config, config, args.minutes)
+    else:
+        state, bundle = load_bundle(args.init)
+        model_config = ModelConfig.from_dict(bundle["model"])
+        net, train_log = CraterNet(model_config), {"init": str(args.init)}
+        net.load_state_dict(state)
+    if config.distill_steps:  # a fresh sampler: the stage gives the same weights after --init
+        distill_sampler = PatchSampler(train_sources + sim_sources, model_config, sampler_config, seed=config.seed + 1)
+        net, distill_log = distill_network(net, distill_sampler, config, args.minutes)
+        train_log = {**train_log, "distillation": distill_log}
 
     args.out.mkdir(parents=True, exist_ok=True)
     weights, config_path = args.out / WEIGHTS_NAME, args.out / "config.json"

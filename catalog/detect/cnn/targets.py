@@ -44,11 +44,16 @@ class PatchTargets:
     regression_weight: np.ndarray
 
 
-def _ignore_disc(weight: np.ndarray, u: float, v: float, diameter: float, stride: int) -> None:
-    """Zero ``weight`` within D / 4 (at least one cell) of the grid point ``u, v``."""
+def _ignore_discs(weight: np.ndarray, uv: np.ndarray, diameter: np.ndarray, stride: int) -> None:
+    """Zero ``weight`` (G, G) within D / 4 (at least one cell) of each grid point ``uv`` (k, 2: column, row)."""
+    if len(uv) == 0:
+        return
     cells = np.arange(weight.shape[0], dtype=np.float32)
-    radius = max(1.0, diameter / (4.0 * stride))
-    weight[(cells[None, :] - u) ** 2 + (cells[:, None] - v) ** 2 <= radius ** 2] = 0.0
+    radius = np.maximum(1.0, diameter / (4.0 * stride))
+    d_col = (cells[None, :] - uv[:, :1]) ** 2  # (k, G)
+    d_row = (cells[None, :] - uv[:, 1:]) ** 2
+    inside = (d_col[:, None, :] + d_row[:, :, None] <= (radius ** 2)[:, None, None]).any(axis=0)
+    weight[inside] = 0.0
 
 
 def render_targets(craters: np.ndarray, patch_px: int, model: ModelConfig, config: TargetConfig = TargetConfig(),
@@ -61,17 +66,14 @@ def render_targets(craters: np.ndarray, patch_px: int, model: ModelConfig, confi
     heat_weight = np.ones((grid, grid), np.float32)
     regression = np.zeros((3, grid, grid), np.float32)
     cells = np.arange(grid, dtype=np.float32)
-    if ignored is not None:
-        for col, row, diameter in np.asarray(ignored, np.float32).reshape(-1, 3):
-            if diameter <= config.ignore_above_px:
-                u, v = input_to_level_px(np.array([col, row]), model.stride)
-                _ignore_disc(heat_weight, u, v, diameter, model.stride)
-    for col, row, diameter in np.asarray(craters, np.float32).reshape(-1, 3):
-        u, v = input_to_level_px(np.array([col, row]), model.stride)
-        if not model.d_min_px <= diameter <= model.d_max_px:
-            if config.ignore_below_px <= diameter <= config.ignore_above_px:
-                _ignore_disc(heat_weight, u, v, diameter, model.stride)
-            continue
+    craters = np.asarray(craters, np.float32).reshape(-1, 3)
+    ignored = np.zeros((0, 3), np.float32) if ignored is None else np.asarray(ignored, np.float32).reshape(-1, 3)
+    in_range = (craters[:, 2] >= model.d_min_px) & (craters[:, 2] <= model.d_max_px)
+    near_range = ~in_range & (craters[:, 2] >= config.ignore_below_px) & (craters[:, 2] <= config.ignore_above_px)
+    dont_care = np.concatenate([ignored[ignored[:, 2] <= config.ignore_above_px], craters[near_range]])
+    _ignore_discs(heat_weight, input_to_level_px(dont_care[:, :2], model.stride), dont_care[:, 2], model.stride)
+    craters = craters[in_range]
+    for (u, v), diameter in zip(input_to_level_px(craters[:, :2], model.stride), craters[:, 2]):
         cu, cv = int(round(float(u))), int(round(float(v)))
         if not (0 <= cu < grid and 0 <= cv < grid):
             continue

@@ -24,16 +24,17 @@ class Symmetry:
         return x.flip(self.flip) if self.flip else x
 
     def undo(self, out: torch.Tensor) -> torch.Tensor:
-        """Network output (4, G, G': heat logit, log D, column offset, row offset) of the transformed image
-        mapped back to the frame of the original image (a new tensor unless this is the identity)."""
+        """Network output (..., 4, G, G': heat logit, log D, column offset, row offset; one map or a batch) of
+        the transformed image mapped back to the frame of the original image (a new tensor unless this is the
+        identity)."""
         if self.flip:
             out = out.flip(self.flip)
             if -1 in self.flip:
-                out[2].neg_()  # a column flip reverses the column offset
+                out[..., 2, :, :].neg_()  # a column flip reverses the column offset
             if -2 in self.flip:
-                out[3].neg_()
+                out[..., 3, :, :].neg_()
         if self.transpose:
-            out = out.transpose(-1, -2)[[0, 1, 3, 2]]  # transposed columns are rows
+            out = out.transpose(-1, -2)[..., [0, 1, 3, 2], :, :]  # transposed columns are rows
         return out
 
 

@@ -131,3 +131,9 @@ def test_all_symmetries_find_the_craters_of_one_pass_on_a_non_square_image() -> 
     result = match_detections(averaged[list(COLUMNS[:3])].to_numpy(), averaged["confidence"].to_numpy(),
                               confident[list(COLUMNS[:3])].to_numpy())
     assert result.truth_matched.mean() >= 0.8
+
+
+def test_symmetry_undo_of_a_batch_equals_undo_of_each_map() -> None:
+    batch = torch.randn(3, 4, 5, 7)
+    for sym in SYMMETRY_SETS[8]:
+        assert torch.equal(sym.undo(batch.clone()), torch.stack([sym.undo(m.clone()) for m in batch]))

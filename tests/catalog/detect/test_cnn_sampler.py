@@ -6,6 +6,7 @@ import numpy as np
 from catalog.detect.cnn.model import ModelConfig
 from catalog.detect.cnn.sampler import PatchSampler, SamplerConfig
 from catalog.detect.cnn.sources import Source
+from catalog.detect.cnn.targets import render_targets
 
 
 def _dot_source() -> Source:
@@ -44,3 +45,19 @@ def test_batch_shapes_and_seed_determinism() -> None:
     assert all(a[k].shape[-2:] == (grid, grid) for k in ("heat", "heat_weight", "regression_weight"))
     for key in a:
         assert np.array_equal(a[key].numpy(), b[key].numpy())
+
+
+def test_dont_care_discs_zero_the_weight_within_a_quarter_diameter() -> None:
+    """An ignored 40 px circle and a 5 px crater (below the trained 6 px) become don't-care discs of D / 4 (at
+    least one cell); a trained-size crater inside the ignored disc keeps its own peak weighted."""
+    model = ModelConfig()
+    ignored = np.array([[30.5, 20.5, 40.0]], np.float32)  # grid point (15, 10), radius 40 / 8 = 5 cells
+    craters = np.array([[100.5, 100.5, 5.0], [34.5, 20.5, 10.0]], np.float32)  # grid (50, 50), (17, 10)
+    t = render_targets(craters, 128, model, ignored=ignored)
+    rows, cols = np.mgrid[:64, :64]
+    in_ignored = (cols - 15) ** 2 + (rows - 10) ** 2 <= 25
+    in_small = (cols - 50) ** 2 + (rows - 50) ** 2 <= 1
+    expected = np.where(in_ignored | in_small, 0.0, 1.0)
+    expected[t.heat > 0] = 1.0
+    assert np.array_equal(t.heat_weight, expected)
+    assert t.heat[10, 17] == 1.0 and t.heat_weight[10, 17] == 1.0 and t.heat_weight[10, 12] == 0.0

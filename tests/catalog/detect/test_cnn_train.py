@@ -12,7 +12,8 @@ from catalog.detect.cnn.sources import Source
 from catalog.detect.train import TrainConfig, train_network
 
 
-def _sampler(seed: int) -> PatchSampler:
+def noise_sampler(seed: int) -> PatchSampler:
+    """A seeded sampler over one 200 px noise image with 12 labelled circles (training-loop tests)."""
     rng = np.random.default_rng(seed)
     image = rng.normal(0.5, 0.05, (200, 200)).astype(np.float32)
     craters = np.column_stack([rng.uniform(20, 180, 12), rng.uniform(20, 180, 12), rng.uniform(8, 30, 12)])
@@ -25,7 +26,7 @@ def _sampler(seed: int) -> PatchSampler:
 def test_a_few_steps_run_log_and_are_seeded(bfloat16: bool) -> None:
     config = TrainConfig(steps=4, batch=2, seed=5, bfloat16=bfloat16)
     torch.set_num_threads(1)
-    (net, log), (again, _) = (train_network(_sampler(5), ModelConfig(), config) for _ in range(2))
+    (net, log), (again, _) = (train_network(noise_sampler(5), ModelConfig(), config) for _ in range(2))
     assert log["steps_run"] == 4 and len(log["history"]) == 1
     assert np.isfinite(log["history"][0]["heat"]) and not net.training
     for a, b in zip(net.state_dict().values(), again.state_dict().values()):
