@@ -26,7 +26,7 @@ test-all: $(STAMP)      ## every test, slow ones included
 	$(PY) -m pytest -q -n 2 --dist loadfile
 
 ## Ground side.
-train: $(STAMP)         ## retrain the crater CNN into models/ (CPU, <= 45 min)
+train: $(STAMP)         ## retrain the crater CNN into models/ (CPU: ~15 min with native bfloat16, ~50 min in float32)
 	$(PY) -m catalog.detect.train --out models/crater_cnn
 
 train-lola: $(STAMP)    ## retrain the LOLA global-DEM rim scorer on 0-90 E vs Head 2010 (CPU, ~10 min)
