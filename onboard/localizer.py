@@ -94,8 +94,9 @@ class IntegrityConfig:
     0; above ``threshold_nats`` the estimator is re-started around its own estimate with every 1-sigma at least
     ``inflate_sigma_m`` / ``inflate_sigma_deg`` (a local re-acquisition: the gate and the prior-guided search open
     up around the estimate, the estimators' multi-start and pair starts apply), and the sum restarts from 0.
-    Defaults from the tuning drives (``pipelines.bench.onboard_traverses --seed-offset 10000``): 87-99 % of the
-    detections were explained per drive while tracking correctly, 44 % after a parametric matcher had diverged.
+    Defaults from the tuning drives (``pipelines.bench.onboard_traverses --seed-offset 10000``): 87-99 % of all
+    detections were explained per drive while tracking correctly, 44 % after a parametric matcher had diverged;
+    of the used ones 93.5-100 % per drive (36 lidar runs, tuning and fresh seeds).
     With 0.9 / 0.45 an unexplained used detection adds 1.7 nats and an explained one removes 0.7, so three
     unexplained and none explained in one scan, or a run of scans explaining under ~70 %, trigger it. On the 9
     lidar tuning drives x 2 estimators it fired once (parametric, RSIM-like seed 13203: heading 3-sigma 12.3 ->
