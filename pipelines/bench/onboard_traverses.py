@@ -107,7 +107,8 @@ def run_drives(site: str | None, names: list[str], build_root: Path,
     return out
 
 
-POOLED_KEYS = ("position_err_median_m", "position_err_p997_m", "heading_err_p997_deg", "dead_reckoning_final_m")
+POOLED_KEYS = ("position_err_median_m", "position_err_p997_m", "position_err_p997_converged_m", "heading_err_p997_deg",
+               "dead_reckoning_final_m")
 
 
 def pooled_metrics(runs: list[dict[str, Any]]) -> dict[str, Any]:
