@@ -73,6 +73,8 @@ class TraverseRunConfig:
         should not look past the end of the simulated terrain and catalog).
     odometry_drift / heading_noise_deg_per_m: the simulated odometry's 1-sigma errors (fraction of the distance;
         deg per metre driven), also the localizers' motion model.
+    stereo_pan_deg: the stereo mast's pan at step k is entry k mod len (deg CCW from the rover's +x): (0,) looks
+        ahead only; several angles look around, frame by frame, for craters beside the route.
     converged_std_m: the localizer counts as converged from the first step whose own position 1-sigma is at most
         this (m; half the default prior's): ``position_err_p997_converged_m`` is the 3-sigma error from there on,
         which leaves out the start-up steps whose error is the initial draw before any crater was in view.
@@ -92,6 +94,7 @@ class TraverseRunConfig:
     margin_m: float = 10.0
     odometry_drift: float = 0.02
     heading_noise_deg_per_m: float = 0.2
+    stereo_pan_deg: tuple[float, ...] = (0.0,)
     converged_std_m: float = 1.0
 
     def __post_init__(self) -> None:
@@ -99,6 +102,8 @@ class TraverseRunConfig:
             raise ValueError(f"sensors/localizers: choose from {SENSORS} / {LOCALIZERS}")
         if self.steps < 1 or self.step_m <= 0:
             raise ValueError(f"steps/step_m: need >= 1 and > 0, got {self.steps}, {self.step_m}")
+        if not self.stereo_pan_deg:
+            raise ValueError("stereo_pan_deg: need at least one pan angle")
 
 
 def simulate_drive(site_dir: Path, out_dir: Path, config: TraverseRunConfig) -> pd.DataFrame:
@@ -110,7 +115,8 @@ def simulate_drive(site_dir: Path, out_dir: Path, config: TraverseRunConfig) -> 
     sim_cfg = TraverseConfig(steps=config.steps, step_m=config.step_m, turn_sigma_deg=config.turn_sigma_deg,
                              course_deg=config.course_deg, waypoints=config.waypoints, start=config.start,
                              margin_m=config.margin_m, odometry_drift=config.odometry_drift,
-                             heading_noise_deg_per_m=config.heading_noise_deg_per_m, lidar=lidar)
+                             heading_noise_deg_per_m=config.heading_noise_deg_per_m, lidar=lidar,
+                             stereo_pan_deg=config.stereo_pan_deg)
     return write_traverse(site_dir, out_dir, sim_cfg, sensors=config.sensors, seed=config.seed)
 
 
@@ -121,7 +127,8 @@ def _sensor_frame(sim_dir: Path, sensor: str, step: int, calib: dict[str, Any]) 
             return {"scan": z["points"]}
     left = cv2.imread(str(sim_dir / "stereo" / f"left_{step:04d}.png"), cv2.IMREAD_GRAYSCALE)
     right = cv2.imread(str(sim_dir / "stereo" / f"right_{step:04d}.png"), cv2.IMREAD_GRAYSCALE)
-    return {"stereo": (left, right, calib["stereo"])}
+    frames = calib.get("stereo_frames")
+    return {"stereo": (left, right, frames[step] if frames else calib["stereo"])}
 
 
 def _prior_sigma(config: TraverseRunConfig) -> tuple[float, float, float]:
@@ -361,6 +368,14 @@ def format_traverse_table(summary: dict[str, Any]) -> str:
     return "\n".join(rows)
 
 
+def _angles(option: str, text: str) -> tuple[float, ...]:
+    """Comma-separated angles (deg) of a CLI option; ValueError naming the option when one is not a number."""
+    try:
+        return tuple(float(a) for a in text.split(",") if a.strip())
+    except ValueError:
+        raise ValueError(f"{option}: expected comma-separated angles in degrees, got {text!r}") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     """CLI entry: run the traverse of ``--site`` and print the final error table."""
     parser = argparse.ArgumentParser(prog="python -m pipelines.traverse", description=__doc__.splitlines()[0])
@@ -371,6 +386,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--heading-noise-deg-per-m", type=float, default=TraverseRunConfig.heading_noise_deg_per_m,
                         help="odometry heading error, 1-sigma deg per metre (default: %(default)s, wheel odometry)")
     parser.add_argument("--sensors", default=",".join(SENSORS), help="comma list of lidar,stereo")
+    parser.add_argument("--stereo-pan-deg", default="0",
+                        help="comma list of stereo mast pans cycled frame by frame, deg CCW (default: %(default)s = "
+                             "ahead only; e.g. --stereo-pan-deg=-30,0,30 to look around)")
     parser.add_argument("--build-root", type=Path, default=BUILD_ROOT)
     parser.add_argument("--out-dir", type=Path, default=None, help="default: BUILD_ROOT/SITE/traverse")
     args = parser.parse_args(argv)
@@ -379,7 +397,8 @@ def main(argv: list[str] | None = None) -> int:
     def job() -> None:
         config = TraverseRunConfig(steps=args.steps, step_m=args.step_m, seed=args.seed,
                                    heading_noise_deg_per_m=args.heading_noise_deg_per_m,
-                                   sensors=tuple(s for s in args.sensors.split(",") if s))
+                                   sensors=tuple(s for s in args.sensors.split(",") if s),
+                                   stereo_pan_deg=_angles("--stereo-pan-deg", args.stereo_pan_deg))
         out_dir = args.out_dir or args.build_root / args.site / "traverse"
         print(format_traverse_table(run_traverse(args.site, config, args.build_root, out_dir)))
         print(f"wrote {out_dir}/summary.json, traverse.png, error_vs_distance.png")

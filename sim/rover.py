@@ -32,6 +32,15 @@ class PoseLike(Protocol):
 
 
 @dataclass(frozen=True)
+class _Heading:
+    """A pose turned in place (the mast head's frame when it pans)."""
+
+    x: float
+    y: float
+    heading: float
+
+
+@dataclass(frozen=True)
 class LidarConfig:
     """Velodyne HDL-32E-like spinning lidar (angles in degrees, lengths in metres)."""
 
@@ -70,6 +79,7 @@ class StereoConfig:
     mast_height_m: float = 1.5         # camera centres above the ground under the rover
     mast_forward_m: float = 0.0        # camera centres ahead of the rover reference point
     tilt_deg: float = 10.0             # optical axes pitched down from the horizontal
+    pan_deg: float = 0.0               # mast head turned CCW from the rover's +x (the pair turns about the mast)
     max_range_m: float = 100.0         # terrain beyond this shows as sky
     shadow_margin_m: float = 30.0      # terrain this far around the view casts shadows into it
     psf_sigma_px: float = 0.6
@@ -84,6 +94,8 @@ class StereoConfig:
             raise ValueError("StereoConfig: baseline_m, mast_height_m must be > 0 and max_range_m > 1")
         if not -80 < self.tilt_deg < 80:
             raise ValueError("StereoConfig: tilt_deg must be in (-80, 80)")
+        if not -180 <= self.pan_deg <= 180:
+            raise ValueError("StereoConfig: pan_deg must be in [-180, 180]")
 
     @property
     def K(self) -> np.ndarray:
@@ -158,16 +170,21 @@ def stereo_pair(terrain: Terrain, pose: PoseLike, config: StereoConfig = StereoC
     calib: ``K`` (3x3), ``baseline_m``, ``width``, ``height``, and per camera ``R_rover_cam`` (columns = camera
     axes in the rover frame) and ``t_rover_cam`` (camera centre in the rover frame, m).
     """
-    shading = local_shading(terrain, _view_bbox(pose, config, config.shadow_margin_m), sun_azimuth_deg,
+    pan = np.radians(config.pan_deg)
+    head = _Heading(pose.x, pose.y, pose.heading + pan)     # the mast head's frame: the rover's turned by pan
+    c, s = np.cos(pan), np.sin(pan)
+    rover_from_head = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    shading = local_shading(terrain, _view_bbox(head, config, config.shadow_margin_m), sun_azimuth_deg,
                             sun_incidence_deg, params)
-    r_rover_cam = _level_axes() @ _pitch_down(np.radians(config.tilt_deg))
+    r_head_cam = _level_axes() @ _pitch_down(np.radians(config.tilt_deg))
     calib = {"K": config.K.tolist(), "baseline_m": config.baseline_m, "width": config.width_px,
-             "height": config.height_px, "rectified": True}
+             "height": config.height_px, "rectified": True, "pan_deg": config.pan_deg}
     radiance = []
     for name, side in (("left", 0.5), ("right", -0.5)):
-        t_rc = np.array([config.mast_forward_m, side * config.baseline_m, config.mast_height_m])
-        radiance.append(_render_camera(terrain, shading, pose, t_rc, r_rover_cam, config))
-        calib[name] = {"R_rover_cam": r_rover_cam.tolist(), "t_rover_cam": t_rc.tolist()}
+        t_rc = (np.array([config.mast_forward_m, 0.0, config.mast_height_m])
+                + rover_from_head @ np.array([0.0, side * config.baseline_m, 0.0]))   # pans about the mast
+        radiance.append(_render_camera(terrain, shading, head, rover_from_head.T @ t_rc, r_head_cam, config))
+        calib[name] = {"R_rover_cam": (rover_from_head @ r_head_cam).tolist(), "t_rover_cam": t_rc.tolist()}
     # auto-exposure on the left image, shared by both cameras
     exposure = exposure_for(radiance[0], percentile=config.exposure_percentile)
     calib["exposure_if_full_scale"] = exposure

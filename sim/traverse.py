@@ -43,8 +43,11 @@ class TraverseConfig:
     margin_m: float = 10.0               # keep the rover this far inside the site
     lidar: LidarConfig = field(default_factory=LidarConfig)
     stereo: StereoConfig = field(default_factory=StereoConfig)
+    stereo_pan_deg: tuple[float, ...] = (0.0,)   # mast pan of step k's stereo pair: entry k mod len (look-around)
 
     def __post_init__(self) -> None:
+        if not self.stereo_pan_deg:
+            raise ValueError("stereo_pan_deg: need at least one pan angle")
         if self.steps < 0 or self.step_m <= 0:
             raise ValueError(f"traverse needs steps >= 0 and step_m > 0, got {self.steps}, {self.step_m}")
         if self.turn_sigma_deg < 0 or self.odometry_drift < 0 or self.heading_noise_deg_per_m < 0:
@@ -99,7 +102,8 @@ def simulate_path(terrain: Terrain, config: TraverseConfig, seed: int) -> pd.Dat
 
 def write_traverse(site_dir: str | Path, out_dir: str | Path, config: TraverseConfig = TraverseConfig(),
                    sensors: tuple[str, ...] = SENSORS, seed: int = 0) -> pd.DataFrame:
-    """Simulate a traverse over the site in ``site_dir``; write poses.parquet, lidar/, stereo/, calib.json."""
+    """Simulate a traverse over the site in ``site_dir``; write poses.parquet, lidar/, stereo/, calib.json (its
+    ``stereo_frames`` holds each stereo pair's calibration, which changes with ``stereo_pan_deg``)."""
     check_sensors(sensors)
     site_dir = Path(site_dir)
     terrain = load_terrain(site_dir)
@@ -129,8 +133,12 @@ def record_traverse(terrain: Terrain, poses: pd.DataFrame, out_dir: str | Path, 
             write_npz(out / "lidar" / f"scan_{k:04d}.npz", points=points, pose=pose.as_array(),
                       frame=np.array("rover: x forward, y left, z up, origin on the ground under the rover"))
         if "stereo" in sensors:
-            left, right, calib["stereo"] = stereo_pair(terrain, pose, config.stereo, sun_azimuth_deg,
-                                                       sun_incidence_deg, seed=seed * 100003 + 2 * k)
+            camera = dataclasses.replace(config.stereo,
+                                         pan_deg=config.stereo_pan_deg[k % len(config.stereo_pan_deg)])
+            left, right, frame_calib = stereo_pair(terrain, pose, camera, sun_azimuth_deg, sun_incidence_deg,
+                                                   seed=seed * 100003 + 2 * k)
+            calib.setdefault("stereo", frame_calib)              # step 0's; every step's in stereo_frames
+            calib.setdefault("stereo_frames", []).append(frame_calib)
             write_png(out / "stereo" / f"left_{k:04d}.png", left)
             write_png(out / "stereo" / f"right_{k:04d}.png", right)
     write_json(out / "calib.json", calib)

@@ -13,7 +13,7 @@ import pytest
 
 from catalog.crs import site_crs
 from catalog.db import write_catalog
-from pipelines.traverse import TraverseRunConfig, run_traverse
+from pipelines.traverse import TraverseRunConfig, main, run_traverse
 from sim.descent import DescentConfig
 from sim.site import SiteConfig, load_terrain, make_site
 from sim.traverse import TraverseConfig, simulate_path
@@ -75,6 +75,13 @@ def test_missing_catalog_is_a_clear_error(tmp_path):
         run_traverse("absent", TraverseRunConfig(steps=1), build_root=tmp_path)
     with pytest.raises(ValueError, match="sensors"):
         TraverseRunConfig(sensors=("radar",))
+    with pytest.raises(ValueError, match="stereo_pan_deg"):
+        TraverseRunConfig(stereo_pan_deg=())
+
+
+def test_cli_rejects_bad_pan_angles(build_root, capsys):
+    assert main(["--site", "tiny", "--build-root", str(build_root), "--stereo-pan-deg=-30,left"]) == 2
+    assert "--stereo-pan-deg" in capsys.readouterr().err
 
 
 def test_straight_course_from_a_given_start_into_out_dir(build_root, tmp_path):

@@ -68,6 +68,25 @@ def test_stereo_sky_above_horizon_and_beyond_range(flat_config):
     assert left[:100].mean() < 3.0 and left[-100:].mean() > 20.0
 
 
+def test_panned_stereo_sees_what_the_turned_rover_sees(flat_config):
+    """Panning the mast by 30 deg renders the images of the rover turned by 30 deg (the pair turns about the
+    mast); the calibration then carries the pan in R_rover_cam and t_rover_cam."""
+    terrain = make_terrain(flat_config(size_m=100.0, res_m=0.2), seed=0)
+    add_crater(terrain, 8.0, 5.0, 6.0, 0.0)
+    small = dict(width_px=240, height_px=180)
+    panned = stereo_pair(terrain, Pose(0.0, 0.0, 0.2), StereoConfig(pan_deg=30.0, **small), 90.0, 50.0, seed=3)
+    turned = stereo_pair(terrain, Pose(0.0, 0.0, 0.2 + np.radians(30.0)), StereoConfig(**small), 90.0, 50.0, seed=3)
+    np.testing.assert_array_equal(panned[0], turned[0])
+    np.testing.assert_array_equal(panned[1], turned[1])
+    c, s = np.cos(np.radians(30.0)), np.sin(np.radians(30.0))
+    turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    for name in ("left", "right"):
+        np.testing.assert_allclose(panned[2][name]["R_rover_cam"], turn @ np.array(turned[2][name]["R_rover_cam"]))
+        np.testing.assert_allclose(panned[2][name]["t_rover_cam"], turn @ np.array(turned[2][name]["t_rover_cam"]))
+    with pytest.raises(ValueError, match="pan_deg"):
+        StereoConfig(pan_deg=200.0)
+
+
 @pytest.mark.parametrize("kwargs", [{"n_beams": 0}, {"elevation_min_deg": 20.0, "elevation_max_deg": 10.0},
                                     {"max_range_m": 0.5}])
 def test_bad_lidar_config(kwargs):

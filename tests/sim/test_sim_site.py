@@ -13,6 +13,7 @@ from catalog.crs import is_lunar
 from sim.__main__ import main
 from sim.descent import DescentConfig
 from sim.orbital import nac_image, orbital_dtm, orbital_image
+from sim.rover import StereoConfig
 from sim.site import SiteConfig, load_terrain, make_site
 from sim.traverse import TraverseConfig, write_traverse
 
@@ -91,6 +92,17 @@ def test_traverse_outputs(site_dir, tmp_path):
     scan = np.load(tmp_path / "lidar" / "scan_0001.npz")
     assert scan["points"].shape[1] == 3 and len(scan["points"]) > 1000
     assert (tmp_path / "poses.parquet").is_file() and (tmp_path / "calib.json").is_file()
+
+
+def test_look_around_traverse_records_each_frames_pan(site_dir, tmp_path):
+    config = TraverseConfig(steps=3, step_m=1.0, stereo=StereoConfig(width_px=96, height_px=72),
+                            stereo_pan_deg=(-30.0, 30.0))
+    write_traverse(site_dir, tmp_path, config, sensors=("stereo",), seed=2)
+    calib = json.loads((tmp_path / "calib.json").read_text())
+    assert [f["pan_deg"] for f in calib["stereo_frames"]] == [-30.0, 30.0, -30.0, 30.0]
+    assert calib["stereo"] == calib["stereo_frames"][0]
+    with pytest.raises(ValueError, match="stereo_pan_deg"):
+        TraverseConfig(stereo_pan_deg=())
 
 
 def test_cli_rejects_bad_input(tmp_path, capsys):
