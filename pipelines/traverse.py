@@ -166,17 +166,18 @@ def replay(catalog_dir: Path, sim_dir: Path, poses: pd.DataFrame, sensor: str, e
         truth = Pose(row.x_m, row.y_m, row.heading_rad)
         used = res.detections.select(res.used)
         err = np.array([est.pose.x - row.x_m, est.pose.y - row.y_m])
+        heading_bound_deg, n_unexplained = bound.step(truth, odo, used)
         rows.append({"step": int(row.step), "x_m": est.pose.x, "y_m": est.pose.y, "heading_rad": est.pose.heading,
                      "heading_std_deg": float(np.degrees(np.sqrt(est.cov[2, 2]))),
                      "position_std_m": est.position_std_m,
                      "position_nees": float(err @ np.linalg.solve(est.cov[:2, :2], err)),
-                     "n_used_unexplained": int(np.sum(bound.match(truth, used)[0] >= bound.match_m)),
+                     "n_used_unexplained": n_unexplained,
                      "status": est.status, "n_detections": len(res.detections), "n_used": len(used),
                      "n_matched": est.n_matched,
                      "n_guided": int(np.sum(res.detections.catalog_id >= 0)), "cycle_ms": res.cycle_ms,
                      "window_reloaded": res.window_reloaded, "recovered": res.recovered, "widened": res.widened,
                      "tile_reads": loc.tiles.reads, "tiles_held": len(loc.tiles.tile_ids),
-                     "heading_bound_3sigma_deg": bound.step(truth, odo, used),
+                     "heading_bound_3sigma_deg": heading_bound_deg,
                      "position_err_m": float(np.hypot(err[0], err[1])),
                      "heading_err_deg": float(np.degrees(abs(wrap_angle(est.pose.heading - row.heading_rad))))})
     return pd.DataFrame(rows)
@@ -209,25 +210,22 @@ class HeadingBound:
         self.crb = PosteriorCRB(np.diag(np.square(_prior_sigma(config))), motion)
         self.prev: Pose | None = None
 
-    def match(self, truth: Pose, dets: Any) -> tuple[np.ndarray, np.ndarray]:
-        """(distance m, catalog index) of the nearest catalog crater to each detection placed with the true pose;
-        distance inf where the catalog is empty."""
-        if not len(dets) or self.tree is None:
-            return np.full(len(dets), np.inf), np.zeros(len(dets), dtype=int)
-        return self.tree.query(rover_to_map(truth, np.column_stack([dets.x_forward_m, dets.y_left_m])))
-
-    def step(self, truth: Pose, odometry: tuple[float, float, float], used: Any) -> float:
+    def step(self, truth: Pose, odometry: tuple[float, float, float], used: Any) -> tuple[float, int]:
         """Advance by one step (odometry from the previous true pose, then the used detections); returns the
-        3-sigma heading bound (deg)."""
+        3-sigma heading bound (deg) and how many used detections lie on no catalog crater (none within
+        ``match_m``) when placed with the true pose."""
         if self.prev is not None:
             self.crb.predict(self.prev, *odometry)
         self.prev = truth
-        dist, j = self.match(truth, used)
+        if not len(used) or self.tree is None:
+            dist, j = np.full(len(used), np.inf), np.zeros(len(used), dtype=int)
+        else:
+            dist, j = self.tree.query(rover_to_map(truth, np.column_stack([used.x_forward_m, used.y_left_m])))
         ok = dist < self.match_m
         if ok.any():
             sigma = np.hypot(np.nan_to_num(used.sigma_m[ok], nan=self.default_sigma_m), self.cat["sigma"][j[ok]])
             self.crb.update(truth, np.column_stack([self.cat["x"][j[ok]], self.cat["y"][j[ok]]]), sigma)
-        return float(3.0 * np.degrees(np.sqrt(self.crb.cov[2, 2])))
+        return float(3.0 * np.degrees(np.sqrt(self.crb.cov[2, 2]))), int(np.count_nonzero(~ok))
 
 
 def path_metrics(poses: pd.DataFrame, run: pd.DataFrame, dr: np.ndarray, config: TraverseRunConfig

@@ -12,6 +12,7 @@ from typing import Protocol
 import cv2
 import numpy as np
 
+from onboard.geometry import Pose
 from sim.detail import terrain_detail
 from sim.orbital import SensorNoise, exposure_for, nac_image
 from sim.raycast import column_hits, march_distances
@@ -25,15 +26,6 @@ _MARCH_START_M = 0.2   # horizontal distance of the first ray-march sample from 
 
 class PoseLike(Protocol):
     """Anything with a map-frame position (m) and heading (rad, CCW from +x), e.g. onboard.Pose."""
-
-    x: float
-    y: float
-    heading: float
-
-
-@dataclass(frozen=True)
-class _Heading:
-    """A pose turned in place (the mast head's frame when it pans)."""
 
     x: float
     y: float
@@ -171,7 +163,7 @@ def stereo_pair(terrain: Terrain, pose: PoseLike, config: StereoConfig = StereoC
     axes in the rover frame) and ``t_rover_cam`` (camera centre in the rover frame, m).
     """
     pan = np.radians(config.pan_deg)
-    head = _Heading(pose.x, pose.y, pose.heading + pan)     # the mast head's frame: the rover's turned by pan
+    head = Pose(pose.x, pose.y, pose.heading + pan)     # the mast head's frame: the rover's turned by pan
     c, s = np.cos(pan), np.sin(pan)
     rover_from_head = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     shading = local_shading(terrain, _view_bbox(head, config, config.shadow_margin_m), sun_azimuth_deg,
