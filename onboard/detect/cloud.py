@@ -32,6 +32,11 @@ class CloudDetectorConfig:
     score_scale: score at which confidence reaches 1 - 1/e.
     depth_ratio: allowed rim-to-floor depth / diameter range.
     min_inside: minimum number of points inside the fitted rim.
+    min_core: a fit whose rim encloses the sensor needs at least this many observations (points or free-space
+        samples) within half its radius of the centre: from inside a crater the sensor sees the bowl all round,
+        so an unobserved middle is the sensor's own blind disc (~3 m radius under the 1.8 m lidar mast), which
+        fits as a deep bowl centred on the rover (a prior-guided start beside it did). Fits seen from outside
+        are exempt: a far bowl often lies between two lidar rings.
     min_points: clouds with fewer points in range give no detections.
     thin_cell_m: the cloud keeps one point per cube of this side (the dense returns next to the rover add cost,
         not information).
@@ -58,6 +63,7 @@ class CloudDetectorConfig:
     score_scale: float = 150.0
     depth_ratio: tuple[float, float] = (0.06, 0.4)
     min_inside: int = 6
+    min_core: int = 1
     min_points: int = 50
     thin_cell_m: float = 0.15
     far_wall_shift: float = 0.6
@@ -89,14 +95,15 @@ def finite_rows(a: np.ndarray) -> np.ndarray:
 
 def plausible(fit: RimFit, config: CloudDetectorConfig, sensor_xy: tuple[float, float],
               score_factor: float = 1.0) -> bool:
-    """Whether a fitted crater passes the size, depth, support, score (``score_factor`` x ``min_score``) and range
-    tests (``sensor_xy``: rover frame, m)."""
+    """Whether a fitted crater passes the size, depth, support (``min_inside``, ``min_core``), score
+    (``score_factor`` x ``min_score``) and range tests (``sensor_xy``: rover frame, m)."""
     diameter = 2.0 * fit.radius
     ratio = fit.depth / diameter
     rng = np.hypot(fit.cx - sensor_xy[0], fit.cy - sensor_xy[1])
     return bool(not fit.at_bound and config.min_diameter_m <= diameter <= config.max_diameter_m
                 and config.depth_ratio[0] <= ratio <= config.depth_ratio[1]
-                and fit.n_inside >= config.min_inside and fit.score >= score_factor * config.min_score
+                and fit.n_inside >= config.min_inside and (rng > fit.radius or fit.n_core >= config.min_core)
+                and fit.score >= score_factor * config.min_score
                 and rng <= config.max_range_m)
 
 

@@ -70,8 +70,10 @@ class RimFitConfig:
 class RimFit:
     """One fitted crater: centre (m, rover frame), rim radius R (m), rim-to-floor depth (m), ground offset z0 (m),
     fit score (soft-L1 cost of the flat-ground model minus that of the crater model), 1-sigma centre and radius
-    errors (m), the number of points that lie inside the fitted rim, and whether the radius ended on one of its
-    bounds (the crater is then not of the size searched for)."""
+    errors (m), the number of points that lie inside the fitted rim, the number of observations (points or
+    free-space samples) within half the radius of the centre (``n_core``: zero when the sensor never saw the
+    middle of the bowl, e.g. a fit to the unobserved disc around the lidar), and whether the radius ended on one
+    of its bounds (the crater is then not of the size searched for)."""
 
     cx: float
     cy: float
@@ -82,6 +84,7 @@ class RimFit:
     sigma_xy: float
     sigma_radius: float
     n_inside: int
+    n_core: int
     n_points: int
     at_bound: bool
 
@@ -326,7 +329,9 @@ def _summarise(theta: np.ndarray, e: np.ndarray, normal: np.ndarray, b: _Batch, 
     flat = np.column_stack([theta[:, :3], np.zeros(len(theta)), ground])
     score = _soft_l1(_residuals(flat, b, config.rim_ratio), config.loss_scale) - _soft_l1(e, config.loss_scale)
     mse = np.sum(e ** 2, axis=1) / np.maximum(n, 1)
-    inside = (np.hypot(b.x - theta[:, 0:1], b.y - theta[:, 1:2]) < theta[:, 2:3]) & real
+    r_centre = np.hypot(b.x - theta[:, 0:1], b.y - theta[:, 1:2])
+    inside = (r_centre < theta[:, 2:3]) & real
+    core = (r_centre < 0.5 * theta[:, 2:3]) & b.mask
     out: list[RimFit | None] = []
     for k in range(len(theta)):
         cx, cy, radius, depth, z0 = theta[k]
@@ -342,7 +347,7 @@ def _summarise(theta: np.ndarray, e: np.ndarray, normal: np.ndarray, b: _Batch, 
         out.append(RimFit(cx=float(cx), cy=float(cy), radius=float(radius * config.radius_scale), depth=float(depth),
                           z0=float(z0), score=float(score[k]), sigma_xy=float(np.hypot(np.sqrt(max(var_xy, 0.0)), floor)),
                           sigma_radius=float(np.hypot(np.sqrt(max(var_r, 0.0)), floor)),
-                          n_inside=int(inside[k].sum()), n_points=int(n[k]),
+                          n_inside=int(inside[k].sum()), n_core=int(core[k].sum()), n_points=int(n[k]),
                           at_bound=bool(not bounds[k, 0] <= radius <= bounds[k, 1])))
     return out
 

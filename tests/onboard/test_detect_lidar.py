@@ -2,13 +2,15 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from test_detect_synthetic import SENSOR_HEIGHT_M, lidar_scan
 
 from onboard.detect import CloudDetectorConfig, CraterDetections, LidarDetectorConfig, detect_lidar
-from onboard.detect.cloud import blind_accept
+from onboard.detect.cloud import blind_accept, fit_starts, prepare_cloud
+from onboard.detect.cloud import plausible as plausible_fit
 from onboard.detect.rim_fit import RimFit
 from onboard.detect.stereo import StereoDetectorConfig
 
@@ -100,7 +102,7 @@ def test_far_shallow_blind_finds_are_rejected():
 
     def fit_at(x: float, depth: float) -> RimFit:
         return RimFit(cx=x, cy=0.0, radius=2.5, depth=depth, z0=0.0, score=1.5 * config.min_score, sigma_xy=0.3,
-                      sigma_radius=0.3, n_inside=20, n_points=200, at_bound=False)
+                      sigma_radius=0.3, n_inside=20, n_core=10, n_points=200, at_bound=False)
     shallow, fair, bowl = 0.07 * 5.0, 0.09 * 5.0, 0.15 * 5.0    # depth / D 0.07 (an undulation), 0.09, 0.15
     assert not blind_accept(fit_at(8.0, shallow), config, (0.0, 0.0))
     assert blind_accept(fit_at(8.0, fair), config, (0.0, 0.0))         # near: only the blind floor applies
@@ -144,3 +146,28 @@ def test_scale_normalised_ranking_keeps_a_wide_bowl_among_many_small_pits():
 
     assert not finds_bowl(0.0)
     assert finds_bowl(LidarDetectorConfig().cloud.depression.rank_radius_power)
+
+
+def test_the_blind_disc_under_the_lidar_is_not_a_crater():
+    """The lowest beam meets flat ground ~3 m out, so a fit started at the rover beside a real crater sees a
+    'bowl' edged by the first ring with the wall dropping on one side: it scores like a crater, but nothing was
+    observed in its middle although the sensor stands inside its rim. The real crater's own fit is kept."""
+    config = LidarDetectorConfig()
+    pts = lidar_scan([(5.5, 0.0, 7.7, 1.2)], seed=0)
+    cloud = prepare_cloud(pts, np.full(len(pts), config.noise_m), config.cloud, (0.0, 0.0, config.sensor_height_m))
+    disc, real = fit_starts(cloud, np.array([[0.0, 0.0, 3.0], [1.0, 0.5, 3.5]]), np.array([1.5, 5.0]), config.cloud)
+    assert np.hypot(disc.cx, disc.cy) < disc.radius and disc.n_core == 0
+    guided = 0.7      # PriorGuidedConfig.score_factor: a guided start beside a catalog crater
+    assert plausible_fit(replace(disc, n_core=1), config.cloud, (0.0, 0.0), guided)   # only the core test rejects it
+    assert not plausible_fit(disc, config.cloud, (0.0, 0.0), guided)
+    assert plausible_fit(real, config.cloud, (0.0, 0.0)) and real.n_core > 10
+    assert abs(real.cx - 5.5) < 0.3
+
+
+def test_far_bowls_between_rings_are_exempt_from_the_core_test():
+    config = CloudDetectorConfig()
+    far = RimFit(cx=15.0, cy=0.0, radius=2.5, depth=0.6, z0=0.0, score=2 * config.min_score, sigma_xy=0.3,
+                 sigma_radius=0.3, n_inside=20, n_core=0, n_points=200, at_bound=False)
+    assert plausible_fit(far, config, (0.0, 0.0))
+    assert not plausible_fit(replace(far, cx=1.0), config, (0.0, 0.0))       # the sensor inside its rim, middle unseen
+    assert plausible_fit(replace(far, cx=1.0, n_core=3), config, (0.0, 0.0))

@@ -71,7 +71,7 @@ def test_nested_suppression_keeps_inner_craters_and_drops_duplicates():
 
     def fit(cx: float, radius: float, score: float) -> RimFit:
         return RimFit(cx=cx, cy=0.0, radius=radius, depth=0.3 * radius, z0=0.0, score=score, sigma_xy=0.3,
-                      sigma_radius=0.3, n_inside=20, n_points=200, at_bound=False)
+                      sigma_radius=0.3, n_inside=20, n_core=10, n_points=200, at_bound=False)
     big, inner, duplicate = fit(0.0, 7.0, 900.0), fit(5.0, 2.5, 300.0), fit(0.5, 6.5, 500.0)
     assert suppress_overlaps([big, inner, duplicate], 1.0) == [big]
     assert suppress_overlaps([big, inner, duplicate], 1.0, nested=True) == [big, inner]
