@@ -16,6 +16,9 @@ detector and estimator it
 - watches whether the estimate keeps explaining the detections (a CUSUM test, ``IntegrityConfig``) and widens
   the belief around it when it does not: an estimator can be confidently wrong while the gate still passes
   detections, because the prior-guided fits are started where the wrong belief predicts craters.
+
+For a narrow sensor (the stereo mast) ``look_pan`` says where to point it for the next frame: the pan whose
+view holds the most catalog craters at the predicted pose (``onboard.pointing``).
 """
 from __future__ import annotations
 
@@ -35,9 +38,10 @@ from onboard.detect.prior_guided import CatalogPrior
 from onboard.detect.stereo import StereoDetectorConfig, detect_stereo
 from onboard.detect.types import CraterDetections
 from onboard.estimate import Estimate, check_finite
-from onboard.geometry import Pose, rover_to_map
+from onboard.geometry import Pose, compose, rover_to_map
 from onboard.parametric import ParametricConfig, ParametricLocalizer
 from onboard.particle_filter import ParticleFilter, PFConfig
+from onboard.pointing import MastPointer, PointingConfig
 from onboard.tiles import TileCache, TileCatalog
 
 log = logging.getLogger(__name__)
@@ -139,6 +143,7 @@ class LocalizerConfig:
     gate, recovery, integrity: detection gating, lost-track recovery and the integrity monitor (see their
         classes).
     lidar, stereo: detector settings.
+    pointing: where ``Localizer.look_pan`` may turn the stereo mast and which craters it looks for.
     """
 
     estimator: EstimatorName = "pf"
@@ -158,6 +163,7 @@ class LocalizerConfig:
     integrity: IntegrityConfig = field(default_factory=IntegrityConfig)
     lidar: LidarDetectorConfig = field(default_factory=LidarDetectorConfig)
     stereo: StereoDetectorConfig = field(default_factory=StereoDetectorConfig)
+    pointing: PointingConfig = field(default_factory=PointingConfig)
 
     def __post_init__(self) -> None:
         if self.estimator not in ("pf", "parametric"):
@@ -225,6 +231,7 @@ class Localizer:
         self.estimator = self._make_estimator(prior, prior_sigma)
         self._rejected_scans = 0
         self._cusum = 0.0       # integrity evidence (nats) that the estimate is wrong
+        self.pointer = MastPointer(config.pointing)
 
     # -- catalog window -----------------------------------------------------------------------------------------
     def _load_window(self, x: float, y: float) -> CraterMap:
@@ -295,6 +302,20 @@ class Localizer:
     def estimate(self) -> Estimate:
         """The current pose estimate."""
         return self.estimator.estimate()
+
+    def look_pan(self, odometry: tuple[float, float, float]) -> float:
+        """Mast pan (deg, CCW from the rover's +x) for the frame that ``odometry`` (dx forward m, dy left m,
+        dheading rad since the last cycle) leads to: the pan of ``config.pointing`` whose view is expected to
+        yield the most detections of loaded catalog craters from the predicted pose, given the estimate's
+        uncertainty grown by the odometry model (``onboard.pointing.MastPointer``); 0 (ahead) when none is in reach. Call it before taking
+        the frame, then ``step`` with the same odometry and that frame."""
+        dx, dy, dh = (float(v) for v in odometry)
+        check_finite("odometry", dx, dy, dh)
+        est, cfg = self.estimator.estimate(), self.config
+        dist = float(np.hypot(dx, dy))
+        position_sigma = float(np.hypot(est.position_std_m, cfg.odometry_noise * dist))
+        heading_sigma = float(np.sqrt(max(est.cov[2, 2], 0.0) + np.radians(cfg.heading_noise_deg_per_m * dist) ** 2))
+        return self.pointer.choose(self.cmap, compose(est.pose, dx, dy, dh), position_sigma, heading_sigma)
 
     def _detect(self, predicted: Estimate, scan: np.ndarray | None,
                 stereo: tuple[np.ndarray, np.ndarray, Mapping[str, Any]] | None) -> CraterDetections:

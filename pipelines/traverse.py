@@ -30,7 +30,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import cv2
 import matplotlib
 import numpy as np
 import pandas as pd
@@ -45,15 +44,18 @@ from onboard.localizer import GateConfig, Localizer, LocalizerConfig
 from onboard.motion import MotionNoise
 from onboard.tiles import read_craters
 from pipelines.cli import configure_logging, run_job
+from pipelines.traverse_frames import SensorFrames
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (backend chosen first)
+from matplotlib.collections import LineCollection  # noqa: E402
 
 log = logging.getLogger("pipelines.traverse")
 
 BUILD_ROOT = Path("build")
 SENSORS = ("lidar", "stereo")
 LOCALIZERS = ("pf", "parametric")
+POINTING = ("fixed", "catalog")
 
 
 @dataclass(frozen=True)
@@ -73,8 +75,11 @@ class TraverseRunConfig:
         should not look past the end of the simulated terrain and catalog).
     odometry_drift / heading_noise_deg_per_m: the simulated odometry's 1-sigma errors (fraction of the distance;
         deg per metre driven), also the localizers' motion model.
-    stereo_pan_deg: the stereo mast's pan at step k is entry k mod len (deg CCW from the rover's +x): (0,) looks
-        ahead only; several angles look around, frame by frame, for craters beside the route.
+    stereo_pointing: "catalog" (default) = each localizer turns the stereo mast itself before every frame towards
+        the catalog craters it expects to detect (``onboard.Localizer.look_pan``), and the pair is rendered at
+        that pan (``pipelines.traverse_frames``); "fixed" = the mast's pan at step k is entry k mod len of
+        ``stereo_pan_deg`` (deg CCW from the rover's +x; (0,) looks ahead only, several angles look around frame
+        by frame).
     converged_std_m: the localizer counts as converged from the first step whose own position 1-sigma is at most
         this (m; half the default prior's): ``position_err_p997_converged_m`` is the 3-sigma error from there on,
         which leaves out the start-up steps whose error is the initial draw before any crater was in view.
@@ -94,6 +99,7 @@ class TraverseRunConfig:
     margin_m: float = 10.0
     odometry_drift: float = 0.02
     heading_noise_deg_per_m: float = 0.2
+    stereo_pointing: str = "catalog"
     stereo_pan_deg: tuple[float, ...] = (0.0,)
     converged_std_m: float = 1.0
 
@@ -104,6 +110,11 @@ class TraverseRunConfig:
             raise ValueError(f"steps/step_m: need >= 1 and > 0, got {self.steps}, {self.step_m}")
         if not self.stereo_pan_deg:
             raise ValueError("stereo_pan_deg: need at least one pan angle")
+        if self.stereo_pointing not in POINTING:
+            raise ValueError(f"stereo_pointing: expected one of {POINTING}, got {self.stereo_pointing!r}")
+        if self.stereo_pointing == "catalog" and tuple(self.stereo_pan_deg) != (0.0,):
+            raise ValueError("stereo_pan_deg: a pan cycle needs stereo_pointing='fixed' (catalog pointing chooses "
+                             "its own pans)")
 
 
 def simulate_drive(site_dir: Path, out_dir: Path, config: TraverseRunConfig) -> pd.DataFrame:
@@ -117,18 +128,8 @@ def simulate_drive(site_dir: Path, out_dir: Path, config: TraverseRunConfig) -> 
                              margin_m=config.margin_m, odometry_drift=config.odometry_drift,
                              heading_noise_deg_per_m=config.heading_noise_deg_per_m, lidar=lidar,
                              stereo_pan_deg=config.stereo_pan_deg)
-    return write_traverse(site_dir, out_dir, sim_cfg, sensors=config.sensors, seed=config.seed)
-
-
-def _sensor_frame(sim_dir: Path, sensor: str, step: int, calib: dict[str, Any]) -> dict[str, Any]:
-    """Keyword arguments of ``Localizer.step`` for one logged frame."""
-    if sensor == "lidar":
-        with np.load(sim_dir / "lidar" / f"scan_{step:04d}.npz") as z:
-            return {"scan": z["points"]}
-    left = cv2.imread(str(sim_dir / "stereo" / f"left_{step:04d}.png"), cv2.IMREAD_GRAYSCALE)
-    right = cv2.imread(str(sim_dir / "stereo" / f"right_{step:04d}.png"), cv2.IMREAD_GRAYSCALE)
-    frames = calib.get("stereo_frames")
-    return {"stereo": (left, right, frames[step] if frames else calib["stereo"])}
+    logged = tuple(s for s in config.sensors if s == "lidar" or config.stereo_pointing == "fixed")
+    return write_traverse(site_dir, out_dir, sim_cfg, sensors=logged, seed=config.seed)
 
 
 def _prior_sigma(config: TraverseRunConfig) -> tuple[float, float, float]:
@@ -151,17 +152,26 @@ def dead_reckoning(poses: pd.DataFrame, start: Pose) -> np.ndarray:
     return np.array([p.as_array() for p in out])
 
 
-def replay(catalog_dir: Path, sim_dir: Path, poses: pd.DataFrame, sensor: str, estimator: str,
+def replay(catalog_dir: Path, frames: SensorFrames, poses: pd.DataFrame, sensor: str, estimator: str,
            config: TraverseRunConfig) -> pd.DataFrame:
-    """Replay the logged drive through one ``Localizer``; one row per step with estimate, errors and timing."""
-    calib = json.loads((sim_dir / "calib.json").read_text())
+    """Replay the drive through one ``Localizer``; one row per step with estimate, errors, timing and the stereo
+    mast pan (deg; with ``stereo_pointing`` "catalog" chosen by the localizer before the frame)."""
     loc = Localizer(catalog_dir, initial_belief(poses, config), _prior_sigma(config),
                     localizer_config(config, estimator))
     bound = HeadingBound(catalog_dir, config)
     rows = []
     for row in tqdm(poses.itertuples(index=False), total=len(poses), desc=f"{sensor}/{estimator}", unit="step"):
         odo = (row.odom_dx_m, row.odom_dy_m, row.odom_dheading_rad)
-        res = loc.step(odo, **_sensor_frame(sim_dir, sensor, int(row.step), calib))
+        step, pan = int(row.step), None
+        if sensor == "lidar":
+            frame = frames.lidar(step)
+        elif config.stereo_pointing == "catalog":
+            pan = loc.look_pan(odo)
+            frame = frames.stereo_at(step, pan)
+        else:
+            pan = config.stereo_pan_deg[step % len(config.stereo_pan_deg)]
+            frame = frames.stereo(step)
+        res = loc.step(odo, **frame)
         est = res.estimate
         truth = Pose(row.x_m, row.y_m, row.heading_rad)
         used = res.detections.select(res.used)
@@ -177,7 +187,7 @@ def replay(catalog_dir: Path, sim_dir: Path, poses: pd.DataFrame, sensor: str, e
                      "n_guided": int(np.sum(res.detections.catalog_id >= 0)), "cycle_ms": res.cycle_ms,
                      "window_reloaded": res.window_reloaded, "recovered": res.recovered, "widened": res.widened,
                      "tile_reads": loc.tiles.reads, "tiles_held": len(loc.tiles.tile_ids),
-                     "heading_bound_3sigma_deg": heading_bound_deg,
+                     "heading_bound_3sigma_deg": heading_bound_deg, "pan_deg": pan,
                      "position_err_m": float(np.hypot(err[0], err[1])),
                      "heading_err_deg": float(np.degrees(abs(wrap_angle(est.pose.heading - row.heading_rad))))})
     return pd.DataFrame(rows)
@@ -268,7 +278,8 @@ def _save_png(fig: plt.Figure, path: Path) -> None:
 
 def plot_traverse(poses: pd.DataFrame, runs: dict[str, pd.DataFrame], dr: np.ndarray, catalog_dir: Path,
                   path: Path) -> None:
-    """Map view: catalog craters, true path, dead reckoning and every localizer's estimates."""
+    """Map view: catalog craters, true path, dead reckoning, every localizer's estimates and, for the first stereo
+    run, the mast's view axis at every step."""
     pad = 40.0
     bbox = (poses.x_m.min() - pad, poses.y_m.min() - pad, poses.x_m.max() + pad, poses.y_m.max() + pad)
     cat = read_craters(catalog_dir, bbox)
@@ -279,6 +290,13 @@ def plot_traverse(poses: pd.DataFrame, runs: dict[str, pd.DataFrame], dr: np.nda
     ax.plot(dr[:, 0], dr[:, 1], "k--", lw=1, label="dead reckoning")
     for name, run in runs.items():
         ax.plot(run.x_m, run.y_m, "-", lw=1, label=name)
+    looks = next((run for name, run in runs.items() if name.startswith("stereo/") and run.pan_deg.notna().any()), None)
+    if looks is not None:       # where the first stereo localizer pointed the mast: 12 m rays from its estimates
+        look = looks.heading_rad + np.radians(looks.pan_deg.fillna(0.0))
+        segments = np.stack([np.column_stack([looks.x_m, looks.y_m]),
+                             np.column_stack([looks.x_m + 12.0 * np.cos(look), looks.y_m + 12.0 * np.sin(look)])], 1)
+        ax.add_collection(LineCollection(segments, colors="tab:purple", lw=0.6, alpha=0.5,
+                                         label="stereo mast view axis"))
     ax.set_xlim(bbox[0], bbox[2])
     ax.set_ylim(bbox[1], bbox[3])
     ax.set_aspect("equal")
@@ -325,17 +343,20 @@ def run_traverse(site_name: str, config: TraverseRunConfig = TraverseRunConfig()
     out_dir = out_dir if out_dir is not None else build_root / site_name / "traverse"
     sim_dir = out_dir / "sim"
     poses = simulate_drive(site_dir, sim_dir, config)
+    frames = SensorFrames(site_dir, sim_dir, poses, config.seed)
     dr = dead_reckoning(poses, initial_belief(poses, config))
     summary: dict[str, Any] = {"site": site_name, "config": dataclasses.asdict(config)}
     runs: dict[str, pd.DataFrame] = {}
     for sensor in config.sensors:
         summary[sensor] = {}
         for estimator in config.localizers:
-            run = replay(catalog_dir, sim_dir, poses, sensor, estimator, config)
+            run = replay(catalog_dir, frames, poses, sensor, estimator, config)
             runs[f"{sensor}/{estimator}"] = run
             summary[sensor][estimator] = path_metrics(poses, run, dr, config)
             with atomic_path(out_dir / f"steps_{sensor}_{estimator}.csv") as tmp:
                 run.to_csv(tmp, index=False)
+    if frames.rendered:
+        log.info("%d stereo pairs rendered at the pans the localizers chose", frames.rendered)
     plot_traverse(poses, runs, dr, catalog_dir, out_dir / "traverse.png")
     plot_errors(poses, runs, dr, out_dir / "error_vs_distance.png")
     write_text_atomic(out_dir / "summary.json", json.dumps(summary, indent=2))
@@ -384,9 +405,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--heading-noise-deg-per-m", type=float, default=TraverseRunConfig.heading_noise_deg_per_m,
                         help="odometry heading error, 1-sigma deg per metre (default: %(default)s, wheel odometry)")
     parser.add_argument("--sensors", default=",".join(SENSORS), help="comma list of lidar,stereo")
-    parser.add_argument("--stereo-pan-deg", default="0",
-                        help="comma list of stereo mast pans cycled frame by frame, deg CCW (default: %(default)s = "
-                             "ahead only; e.g. --stereo-pan-deg=-30,0,30 to look around)")
+    parser.add_argument("--stereo-pan-deg", default=None,
+                        help="comma list of stereo mast pans cycled frame by frame, deg CCW, e.g. "
+                             "--stereo-pan-deg=-30,0,30 (implies --stereo-pointing fixed; 0 = ahead only)")
+    parser.add_argument("--stereo-pointing", choices=POINTING, default=None,
+                        help="catalog: each localizer turns the mast towards the catalog craters it expects to "
+                             "detect; fixed: the --stereo-pan-deg cycle (default: fixed when --stereo-pan-deg is "
+                             f"given, else {TraverseRunConfig.stereo_pointing})")
     parser.add_argument("--build-root", type=Path, default=BUILD_ROOT)
     parser.add_argument("--out-dir", type=Path, default=None, help="default: BUILD_ROOT/SITE/traverse")
     args = parser.parse_args(argv)
@@ -396,7 +421,9 @@ def main(argv: list[str] | None = None) -> int:
         config = TraverseRunConfig(steps=args.steps, step_m=args.step_m, seed=args.seed,
                                    heading_noise_deg_per_m=args.heading_noise_deg_per_m,
                                    sensors=tuple(s for s in args.sensors.split(",") if s),
-                                   stereo_pan_deg=_angles("--stereo-pan-deg", args.stereo_pan_deg))
+                                   stereo_pan_deg=_angles("--stereo-pan-deg", args.stereo_pan_deg or "0"),
+                                   stereo_pointing=args.stereo_pointing or ("fixed" if args.stereo_pan_deg
+                                                                            else TraverseRunConfig.stereo_pointing))
         out_dir = args.out_dir or args.build_root / args.site / "traverse"
         print(format_traverse_table(run_traverse(args.site, config, args.build_root, out_dir)))
         print(f"wrote {out_dir}/summary.json, traverse.png, error_vs_distance.png")

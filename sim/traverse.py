@@ -120,6 +120,15 @@ def check_sensors(sensors: tuple[str, ...]) -> None:
         raise ValueError(f"--sensors: unknown sensor(s) {sorted(unknown)}; choose from {list(SENSORS)}")
 
 
+def stereo_frame(terrain: Terrain, pose: Pose, camera: StereoConfig, sun_azimuth_deg: float,
+                 sun_incidence_deg: float, seed: int, step: int, pan_deg: float) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The stereo pair (left, right, calib; ``sim.rover.stereo_pair``) of traverse ``seed``'s frame ``step`` at the
+    true ``pose`` with the mast turned ``pan_deg`` (deg CCW from the rover's +x); the image noise depends only on
+    (seed, step), so a frame rendered later at another pan (active pointing) is as the logged ones."""
+    return stereo_pair(terrain, pose, dataclasses.replace(camera, pan_deg=pan_deg), sun_azimuth_deg,
+                       sun_incidence_deg, seed=seed * 100003 + 2 * step)
+
+
 def record_traverse(terrain: Terrain, poses: pd.DataFrame, out_dir: str | Path, config: TraverseConfig,
                     sensors: tuple[str, ...], sun_azimuth_deg: float, sun_incidence_deg: float, seed: int) -> None:
     """Sensor data at every pose of ``poses`` (simulate_path columns) into ``out_dir``."""
@@ -133,10 +142,8 @@ def record_traverse(terrain: Terrain, poses: pd.DataFrame, out_dir: str | Path, 
             write_npz(out / "lidar" / f"scan_{k:04d}.npz", points=points, pose=pose.as_array(),
                       frame=np.array("rover: x forward, y left, z up, origin on the ground under the rover"))
         if "stereo" in sensors:
-            camera = dataclasses.replace(config.stereo,
-                                         pan_deg=config.stereo_pan_deg[k % len(config.stereo_pan_deg)])
-            left, right, frame_calib = stereo_pair(terrain, pose, camera, sun_azimuth_deg, sun_incidence_deg,
-                                                   seed=seed * 100003 + 2 * k)
+            left, right, frame_calib = stereo_frame(terrain, pose, config.stereo, sun_azimuth_deg, sun_incidence_deg,
+                                                    seed, k, config.stereo_pan_deg[k % len(config.stereo_pan_deg)])
             calib.setdefault("stereo", frame_calib)              # step 0's; every step's in stereo_frames
             calib.setdefault("stereo_frames", []).append(frame_calib)
             write_png(out / "stereo" / f"left_{k:04d}.png", left)

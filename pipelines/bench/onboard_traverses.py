@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from catalog.atomic import write_text_atomic
-from pipelines.traverse import (BUILD_ROOT, LOCALIZERS, SENSORS, TraverseRunConfig, check_built,
+from pipelines.traverse import (BUILD_ROOT, LOCALIZERS, POINTING, SENSORS, TraverseRunConfig, check_built,
                                 format_traverse_table, run_traverse)
 
 log = logging.getLogger("pipelines.bench.onboard_traverses")
@@ -60,7 +60,8 @@ REPEAT_SEED_STEP = 100   # repeat k of a drive uses the drive's seed + k * REPEA
 
 
 def run_drives(site: str | None, names: list[str], build_root: Path,
-               sensors: tuple[str, ...] | None = None, repeats: int = 1, seed_offset: int = 0) -> dict[str, Any]:
+               sensors: tuple[str, ...] | None = None, repeats: int = 1, seed_offset: int = 0,
+               stereo_pointing: str | None = None) -> dict[str, Any]:
     """Run the named drives of ``DRIVES`` on ``site`` (default: each drive's own, ``DRIVE_SITES``) with
     ``sensors`` (default each drive's own); returns {drive: traverse summary + wall seconds}.
 
@@ -71,6 +72,8 @@ def run_drives(site: str | None, names: list[str], build_root: Path,
     ``repeats`` > 1 drives each route again with other seeds (odometry noise, sensor noise, initial-pose draw and
     the random part of the route): the extra runs are keyed ``<drive>_r<k>``, and ``<drive>_pooled`` holds, per
     sensor and localizer, the median and the worst over the repeats of each metric (``pooled_metrics``).
+
+    ``stereo_pointing`` overrides the drives' ``TraverseRunConfig.stereo_pointing`` ("fixed" / "catalog").
 
     With ``site`` None, a drive whose own site is not built is skipped (a warning, and {"skipped": reason} in the
     result) as long as another drive can run; otherwise the missing site raises FileNotFoundError.
@@ -90,6 +93,8 @@ def run_drives(site: str | None, names: list[str], build_root: Path,
             out[name] = {"skipped": missing[name]}
             continue
         base = DRIVES[name] if sensors is None else dataclasses.replace(DRIVES[name], sensors=sensors)
+        if stereo_pointing is not None:
+            base = dataclasses.replace(base, stereo_pointing=stereo_pointing)
         drive_site = site or DRIVE_SITES[name]
         bench_dir = build_root / drive_site / ("traverse_bench" + (f"_s{seed_offset}" if seed_offset else ""))
         runs = []
@@ -138,6 +143,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed-offset", type=int, default=0,
                         help="added to every drive seed (default: %(default)s = the report seeds); e.g. 10000 for "
                              "tuning seeds that no report uses")
+    parser.add_argument("--stereo-pointing", choices=POINTING, default=None,
+                        help="override the drives' stereo mast pointing (fixed / catalog)")
     parser.add_argument("--build-root", type=Path, default=BUILD_ROOT)
     parser.add_argument("--out", type=Path, default=OUT_JSON)
     args = parser.parse_args(argv)
@@ -150,7 +157,8 @@ def main(argv: list[str] | None = None) -> int:
         sensors = None if args.sensors is None else tuple(s for s in args.sensors.split(",") if s)
         if args.repeats < 1:
             raise ValueError(f"--repeats: need >= 1, got {args.repeats}")
-        result = run_drives(args.site, names, args.build_root, sensors, args.repeats, args.seed_offset)
+        result = run_drives(args.site, names, args.build_root, sensors, args.repeats, args.seed_offset,
+                            args.stereo_pointing)
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

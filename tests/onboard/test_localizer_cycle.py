@@ -195,3 +195,15 @@ def test_integrity_monitor_widens_a_belief_that_explains_nothing_and_leaves_a_go
     off = Localizer(catalog_dir, TRUE_POSE, SIGMA, replace(cfg, integrity=IntegrityConfig(enabled=False)))
     off._detect = lambda *args: nowhere
     assert not any(off.step((0.0, 0.0, 0.0), scan=np.zeros((0, 3))).widened for _ in range(3))
+
+
+def test_look_pan_turns_the_mast_to_the_catalog_craters_at_the_predicted_pose(catalog_dir):
+    """Two catalog craters are in reach, the 7 m one 21 deg to the left and the 5 m one 60 deg to the right; after
+    a 50 deg turn to the left the 5 m crater is behind the mast's range of pans and the 7 m one 29 deg right."""
+    loc = Localizer(catalog_dir, TRUE_POSE, SIGMA)
+    before = loc.estimate().pose
+    assert loc.look_pan((0.0, 0.0, 0.0)) in (15.0, -60.0)
+    assert loc.look_pan((0.0, 0.0, np.radians(50.0))) == -30.0
+    assert loc.estimate().pose == before               # looking does not move the belief
+    with pytest.raises(ValueError, match="odometry"):
+        loc.look_pan((np.nan, 0.0, 0.0))

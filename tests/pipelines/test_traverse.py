@@ -6,6 +6,7 @@ pipeline reads the catalog that ``make map`` built.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pandas as pd
@@ -13,6 +14,7 @@ import pytest
 
 from catalog.crs import site_crs
 from catalog.db import write_catalog
+from onboard.pointing import PointingConfig
 from pipelines.traverse import TraverseRunConfig, main, run_traverse
 from sim.descent import DescentConfig
 from sim.site import SiteConfig, load_terrain, make_site
@@ -104,3 +106,33 @@ def test_waypoint_drive_visits_each_waypoint(build_root):
         assert np.hypot(poses.x_m - wx, poses.y_m - wy).min() < 3.0
     with pytest.raises(ValueError, match="waypoints"):
         TraverseConfig(waypoints=((1.0,),))
+
+
+def test_catalog_pointing_renders_each_chosen_pan_once(build_root, tmp_path):
+    """With catalog pointing the stereo pairs are rendered at the pans the localizers choose, cached, and a re-run
+    of the same drive renders nothing new; a changed drive gets its own cache."""
+    from pipelines.traverse import simulate_drive
+    from pipelines.traverse_frames import SensorFrames
+
+    cfg = TraverseRunConfig(steps=2, step_m=2.0, sensors=("stereo",), localizers=("pf",), stereo_pointing="catalog")
+    out = tmp_path / "drive"
+    summary = run_traverse("tiny", cfg, build_root=build_root, out_dir=out)
+    steps = pd.read_csv(out / "steps_stereo_pf.csv")
+    pans = set(PointingConfig().pans_deg)
+    assert len(steps) == 3 and set(steps.pan_deg) <= pans
+    assert KEYS <= set(summary["stereo"]["pf"])
+    assert not (out / "sim" / "stereo").exists()          # nothing logged at a fixed pan
+    site = build_root / "tiny" / "site"
+    poses = pd.read_parquet(out / "sim" / "poses.parquet")
+    frames = SensorFrames(site, out / "sim", poses, cfg.seed)
+    for step, pan in zip(steps.step, steps.pan_deg):
+        left, right, calib = frames.stereo_at(int(step), float(pan))["stereo"]
+        assert left.shape == right.shape and calib["pan_deg"] == pytest.approx(pan)
+    assert frames.rendered == 0
+    other = simulate_drive(site, tmp_path / "other", replace(cfg, seed=cfg.seed + 1))
+    assert SensorFrames(site, tmp_path / "other", other, cfg.seed + 1).cache_dir.name != frames.cache_dir.name
+    with pytest.raises(ValueError, match="stereo_pointing"):
+        TraverseRunConfig(stereo_pointing="sun")
+    with pytest.raises(ValueError, match="stereo_pan_deg"):          # a pan cycle is for fixed pointing
+        TraverseRunConfig(stereo_pan_deg=(-30.0, 30.0))
+    assert TraverseRunConfig(stereo_pointing="fixed", stereo_pan_deg=(-30.0, 30.0)).stereo_pan_deg == (-30.0, 30.0)
