@@ -75,11 +75,12 @@ class TraverseRunConfig:
         should not look past the end of the simulated terrain and catalog).
     odometry_drift / heading_noise_deg_per_m: the simulated odometry's 1-sigma errors (fraction of the distance;
         deg per metre driven), also the localizers' motion model.
-    stereo_pointing: "catalog" (default) = each localizer turns the stereo mast itself before every frame towards
-        the catalog craters it expects to detect (``onboard.Localizer.look_pan``), and the pair is rendered at
-        that pan (``pipelines.traverse_frames``); "fixed" = the mast's pan at step k is entry k mod len of
-        ``stereo_pan_deg`` (deg CCW from the rover's +x; (0,) looks ahead only, several angles look around frame
-        by frame).
+    stereo_pointing: "fixed" (default) = the stereo mast's pan at step k is entry k mod len of ``stereo_pan_deg``
+        (deg CCW from the rover's +x; (0,) looks ahead only, several angles look around frame by frame);
+        "catalog" = each localizer turns the mast itself before every frame towards the catalog craters it
+        expects to detect (``onboard.Localizer.look_pan``), and the pair is rendered at that pan
+        (``pipelines.traverse_frames``). Not the default: on held-out drives it converged faster on some and
+        locked onto wrong fixes on others (docs/benchmarks/onboard.md, round 6).
     converged_std_m: the localizer counts as converged from the first step whose own position 1-sigma is at most
         this (m; half the default prior's): ``position_err_p997_converged_m`` is the 3-sigma error from there on,
         which leaves out the start-up steps whose error is the initial draw before any crater was in view.
@@ -99,7 +100,7 @@ class TraverseRunConfig:
     margin_m: float = 10.0
     odometry_drift: float = 0.02
     heading_noise_deg_per_m: float = 0.2
-    stereo_pointing: str = "catalog"
+    stereo_pointing: str = "fixed"
     stereo_pan_deg: tuple[float, ...] = (0.0,)
     converged_std_m: float = 1.0
 
@@ -405,13 +406,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--heading-noise-deg-per-m", type=float, default=TraverseRunConfig.heading_noise_deg_per_m,
                         help="odometry heading error, 1-sigma deg per metre (default: %(default)s, wheel odometry)")
     parser.add_argument("--sensors", default=",".join(SENSORS), help="comma list of lidar,stereo")
-    parser.add_argument("--stereo-pan-deg", default=None,
-                        help="comma list of stereo mast pans cycled frame by frame, deg CCW, e.g. "
-                             "--stereo-pan-deg=-30,0,30 (implies --stereo-pointing fixed; 0 = ahead only)")
-    parser.add_argument("--stereo-pointing", choices=POINTING, default=None,
-                        help="catalog: each localizer turns the mast towards the catalog craters it expects to "
-                             "detect; fixed: the --stereo-pan-deg cycle (default: fixed when --stereo-pan-deg is "
-                             f"given, else {TraverseRunConfig.stereo_pointing})")
+    parser.add_argument("--stereo-pan-deg", default="0",
+                        help="comma list of stereo mast pans cycled frame by frame, deg CCW (default: %(default)s = "
+                             "ahead only; e.g. --stereo-pan-deg=-30,0,30 to look around)")
+    parser.add_argument("--stereo-pointing", choices=POINTING, default=TraverseRunConfig.stereo_pointing,
+                        help="fixed: the --stereo-pan-deg cycle; catalog: each localizer turns the mast towards the "
+                             "catalog craters it expects to detect (default: %(default)s)")
     parser.add_argument("--build-root", type=Path, default=BUILD_ROOT)
     parser.add_argument("--out-dir", type=Path, default=None, help="default: BUILD_ROOT/SITE/traverse")
     args = parser.parse_args(argv)
@@ -421,9 +421,8 @@ def main(argv: list[str] | None = None) -> int:
         config = TraverseRunConfig(steps=args.steps, step_m=args.step_m, seed=args.seed,
                                    heading_noise_deg_per_m=args.heading_noise_deg_per_m,
                                    sensors=tuple(s for s in args.sensors.split(",") if s),
-                                   stereo_pan_deg=_angles("--stereo-pan-deg", args.stereo_pan_deg or "0"),
-                                   stereo_pointing=args.stereo_pointing or ("fixed" if args.stereo_pan_deg
-                                                                            else TraverseRunConfig.stereo_pointing))
+                                   stereo_pan_deg=_angles("--stereo-pan-deg", args.stereo_pan_deg),
+                                   stereo_pointing=args.stereo_pointing)
         out_dir = args.out_dir or args.build_root / args.site / "traverse"
         print(format_traverse_table(run_traverse(args.site, config, args.build_root, out_dir)))
         print(f"wrote {out_dir}/summary.json, traverse.png, error_vs_distance.png")

@@ -134,5 +134,5 @@ def test_catalog_pointing_renders_each_chosen_pan_once(build_root, tmp_path):
     with pytest.raises(ValueError, match="stereo_pointing"):
         TraverseRunConfig(stereo_pointing="sun")
     with pytest.raises(ValueError, match="stereo_pan_deg"):          # a pan cycle is for fixed pointing
-        TraverseRunConfig(stereo_pan_deg=(-30.0, 30.0))
-    assert TraverseRunConfig(stereo_pointing="fixed", stereo_pan_deg=(-30.0, 30.0)).stereo_pan_deg == (-30.0, 30.0)
+        TraverseRunConfig(stereo_pointing="catalog", stereo_pan_deg=(-30.0, 30.0))
+    assert TraverseRunConfig(stereo_pan_deg=(-30.0, 30.0)).stereo_pan_deg == (-30.0, 30.0)
