@@ -19,6 +19,11 @@ Expected detections of a view = sum over catalog craters of P(in view) x P(detec
   ``revisit_weight`` ** k. Its next sighting adds less than a new crater's first (the catalog error is shared by
   all sightings of one crater), and a crater looked for again and again without being found is likely not where
   the belief puts it, or not detectable: the mast moves on.
+
+Measured in closed loop (docs/benchmarks/onboard.md, round 6): far more frames with a detection and half the
+median error on routes whose craters lie beside them, but a worse whole-traverse 3-sigma on held-out drives: a
+wrong belief turns the camera to where it predicts craters, and prior-guided fits there confirm it. So the
+traverse default keeps the camera ahead (``pipelines.traverse --stereo-pointing catalog`` turns this on).
 """
 from __future__ import annotations
 

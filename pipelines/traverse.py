@@ -280,7 +280,7 @@ def _save_png(fig: plt.Figure, path: Path) -> None:
 def plot_traverse(poses: pd.DataFrame, runs: dict[str, pd.DataFrame], dr: np.ndarray, catalog_dir: Path,
                   path: Path) -> None:
     """Map view: catalog craters, true path, dead reckoning, every localizer's estimates and, for the first stereo
-    run, the mast's view axis at every step."""
+    run that turned its mast, the view axis at every step."""
     pad = 40.0
     bbox = (poses.x_m.min() - pad, poses.y_m.min() - pad, poses.x_m.max() + pad, poses.y_m.max() + pad)
     cat = read_craters(catalog_dir, bbox)
@@ -291,8 +291,9 @@ def plot_traverse(poses: pd.DataFrame, runs: dict[str, pd.DataFrame], dr: np.nda
     ax.plot(dr[:, 0], dr[:, 1], "k--", lw=1, label="dead reckoning")
     for name, run in runs.items():
         ax.plot(run.x_m, run.y_m, "-", lw=1, label=name)
-    looks = next((run for name, run in runs.items() if name.startswith("stereo/") and run.pan_deg.notna().any()), None)
-    if looks is not None:       # where the first stereo localizer pointed the mast: 12 m rays from its estimates
+    looks = next((run for name, run in runs.items()
+                  if name.startswith("stereo/") and run.pan_deg.fillna(0.0).ne(0.0).any()), None)
+    if looks is not None:       # where the first stereo run turned the mast: 12 m rays from its estimates
         look = looks.heading_rad + np.radians(looks.pan_deg.fillna(0.0))
         segments = np.stack([np.column_stack([looks.x_m, looks.y_m]),
                              np.column_stack([looks.x_m + 12.0 * np.cos(look), looks.y_m + 12.0 * np.sin(look)])], 1)
