@@ -307,8 +307,8 @@ class Localizer:
         """Mast pan (deg, CCW from the rover's +x) for the frame that ``odometry`` (dx forward m, dy left m,
         dheading rad since the last cycle) leads to: the pan of ``config.pointing`` whose view is expected to
         yield the most detections of loaded catalog craters from the predicted pose, given the estimate's
-        uncertainty grown by the odometry model (``onboard.pointing.MastPointer``); 0 (ahead) when none is in reach. Call it before taking
-        the frame, then ``step`` with the same odometry and that frame."""
+        uncertainty grown by the odometry model (``onboard.pointing.MastPointer``); 0 (ahead) when none is in
+        reach. Call it before taking the frame, then ``step`` with the same odometry and that frame."""
         dx, dy, dh = (float(v) for v in odometry)
         check_finite("odometry", dx, dy, dh)
         est, cfg = self.estimator.estimate(), self.config

@@ -74,10 +74,9 @@ class PointingConfig:
             raise ValueError(f"min_bearing_sigma_deg: need > 0, got {self.min_bearing_sigma_deg}")
 
     @property
-    def max_range_m(self) -> float:
-        """Farthest crater centre that can count (m): twice the largest full reach plus the radius of the smallest
-        crater given that reach."""
-        return 2.0 * self.max_near_rim_m + 0.5 * self.max_near_rim_m / self.reach_per_diameter
+    def max_near_rim_reach_m(self) -> float:
+        """Farthest near rim that can count (m): twice the largest full reach (P(detected) falls to 0 there)."""
+        return 2.0 * self.max_near_rim_m
 
 
 @dataclass(frozen=True)
@@ -95,7 +94,7 @@ class Reachable:
 def reachable(cmap: CraterMap, pose: Pose, config: PointingConfig) -> Reachable:
     """The catalog craters (map frame) that the detector may find from ``pose`` (P(detected) > 0, see
     ``PointingConfig``)."""
-    idx = cmap.query_radius(pose.x, pose.y, config.max_range_m)
+    idx = cmap.query_radius(pose.x, pose.y, config.max_near_rim_reach_m + 0.5 * float(cmap.diameter.max(initial=0.0)))
     d = cmap.diameter[idx]
     rel = map_to_rover(pose, cmap.xy[idx])
     rng = np.hypot(rel[:, 0], rel[:, 1])
