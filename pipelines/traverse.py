@@ -38,7 +38,7 @@ from tqdm import tqdm
 from catalog.atomic import atomic_path, write_text_atomic
 from onboard import Pose
 from onboard.crb import PosteriorCRB
-from onboard.detect import LidarDetectorConfig
+from onboard.detect import CraterDetections, LidarDetectorConfig
 from onboard.geometry import compose, rover_to_map, wrap_angle
 from onboard.localizer import GateConfig, Localizer, LocalizerConfig
 from onboard.motion import MotionNoise
@@ -55,7 +55,7 @@ log = logging.getLogger("pipelines.traverse")
 BUILD_ROOT = Path("build")
 SENSORS = ("lidar", "stereo")
 LOCALIZERS = ("pf", "parametric")
-POINTING = ("fixed", "catalog")
+POINTING = ("fixed", "catalog", "panorama")
 
 
 @dataclass(frozen=True)
@@ -80,7 +80,9 @@ class TraverseRunConfig:
         "catalog" = each localizer turns the mast itself before every frame towards the catalog craters it
         expects to detect (``onboard.Localizer.look_pan``), and the pair is rendered at that pan
         (``pipelines.traverse_frames``). Not the default: on held-out drives it converged faster on some and
-        locked onto wrong fixes on others (docs/benchmarks/onboard.md, round 6).
+        locked onto wrong fixes on others (docs/benchmarks/onboard.md, round 6). "panorama" = at every step one
+        pair at each pan of ``stereo_pan_deg`` (e.g. -30, 0, 30), all fed to the localizer before the rover
+        moves on (rendered on demand like "catalog").
     converged_std_m: the localizer counts as converged from the first step whose own position 1-sigma is at most
         this (m; half the default prior's): ``position_err_p997_converged_m`` is the 3-sigma error from there on,
         which leaves out the start-up steps whose error is the initial draw before any crater was in view.
@@ -129,7 +131,7 @@ def simulate_drive(site_dir: Path, out_dir: Path, config: TraverseRunConfig) -> 
                              margin_m=config.margin_m, odometry_drift=config.odometry_drift,
                              heading_noise_deg_per_m=config.heading_noise_deg_per_m, lidar=lidar,
                              stereo_pan_deg=config.stereo_pan_deg)
-    logged = tuple(s for s in config.sensors if s == "lidar" or config.stereo_pointing == "fixed")
+    logged = tuple(s for s in config.sensors if s == "lidar" or config.stereo_pointing == "fixed")   # else on demand
     return write_traverse(site_dir, out_dir, sim_cfg, sensors=logged, seed=config.seed)
 
 
@@ -153,29 +155,38 @@ def dead_reckoning(poses: pd.DataFrame, start: Pose) -> np.ndarray:
     return np.array([p.as_array() for p in out])
 
 
+def _shots(loc: Localizer, frames: SensorFrames, sensor: str, step: int, odometry: tuple[float, float, float],
+           config: TraverseRunConfig) -> list[tuple[tuple[float, float, float], dict[str, Any], float | None]]:
+    """The sensor frames of one step as (odometry, ``Localizer.step`` keyword arguments, stereo mast pan deg):
+    one frame, or one per pan of a stereo panorama (the odometry on the first, none on the others)."""
+    if sensor == "lidar":
+        return [(odometry, frames.lidar(step), None)]
+    if config.stereo_pointing == "catalog":
+        pan = loc.look_pan(odometry)
+        return [(odometry, frames.stereo_at(step, pan), pan)]
+    if config.stereo_pointing == "panorama":
+        return [(odometry if k == 0 else (0.0, 0.0, 0.0), frames.stereo_at(step, pan), pan)
+                for k, pan in enumerate(config.stereo_pan_deg)]
+    return [(odometry, frames.stereo(step), config.stereo_pan_deg[step % len(config.stereo_pan_deg)])]
+
+
 def replay(catalog_dir: Path, frames: SensorFrames, poses: pd.DataFrame, sensor: str, estimator: str,
            config: TraverseRunConfig) -> pd.DataFrame:
-    """Replay the drive through one ``Localizer``; one row per step with estimate, errors, timing and the stereo
-    mast pan (deg; with ``stereo_pointing`` "catalog" chosen by the localizer before the frame)."""
+    """Replay the drive through one ``Localizer``; one row per step with estimate, errors, timing (CPU ms of all the
+    step's frames) and the stereo mast pan (deg; chosen by the localizer with ``stereo_pointing`` "catalog"; NaN
+    for a panorama, whose frames are counted in ``n_frames``)."""
     loc = Localizer(catalog_dir, initial_belief(poses, config), _prior_sigma(config),
                     localizer_config(config, estimator))
     bound = HeadingBound(catalog_dir, config)
     rows = []
     for row in tqdm(poses.itertuples(index=False), total=len(poses), desc=f"{sensor}/{estimator}", unit="step"):
         odo = (row.odom_dx_m, row.odom_dy_m, row.odom_dheading_rad)
-        step, pan = int(row.step), None
-        if sensor == "lidar":
-            frame = frames.lidar(step)
-        elif config.stereo_pointing == "catalog":
-            pan = loc.look_pan(odo)
-            frame = frames.stereo_at(step, pan)
-        else:
-            pan = config.stereo_pan_deg[step % len(config.stereo_pan_deg)]
-            frame = frames.stereo(step)
-        res = loc.step(odo, **frame)
-        est = res.estimate
+        shots = _shots(loc, frames, sensor, int(row.step), odo, config)
+        results = [loc.step(o, **frame) for o, frame, _ in shots]
+        est = results[-1].estimate
+        detections = CraterDetections.concat([r.detections for r in results])
+        used = CraterDetections.concat([r.detections.select(r.used) for r in results])
         truth = Pose(row.x_m, row.y_m, row.heading_rad)
-        used = res.detections.select(res.used)
         err = np.array([est.pose.x - row.x_m, est.pose.y - row.y_m])
         heading_bound_deg, n_unexplained = bound.step(truth, odo, used)
         rows.append({"step": int(row.step), "x_m": est.pose.x, "y_m": est.pose.y, "heading_rad": est.pose.heading,
@@ -183,12 +194,15 @@ def replay(catalog_dir: Path, frames: SensorFrames, poses: pd.DataFrame, sensor:
                      "position_std_m": est.position_std_m,
                      "position_nees": float(err @ np.linalg.solve(est.cov[:2, :2], err)),
                      "n_used_unexplained": n_unexplained,
-                     "status": est.status, "n_detections": len(res.detections), "n_used": len(used),
-                     "n_matched": est.n_matched,
-                     "n_guided": int(np.sum(res.detections.catalog_id >= 0)), "cycle_ms": res.cycle_ms,
-                     "window_reloaded": res.window_reloaded, "recovered": res.recovered, "widened": res.widened,
+                     "status": est.status, "n_frames": len(shots), "n_detections": len(detections),
+                     "n_used": len(used), "n_matched": est.n_matched,
+                     "n_guided": int(np.sum(detections.catalog_id >= 0)),
+                     "cycle_ms": float(sum(r.cycle_ms for r in results)),
+                     "window_reloaded": any(r.window_reloaded for r in results),
+                     "recovered": any(r.recovered for r in results), "widened": any(r.widened for r in results),
                      "tile_reads": loc.tiles.reads, "tiles_held": len(loc.tiles.tile_ids),
-                     "heading_bound_3sigma_deg": heading_bound_deg, "pan_deg": pan,
+                     "heading_bound_3sigma_deg": heading_bound_deg,
+                     "pan_deg": shots[0][2] if len(shots) == 1 else float("nan"),
                      "position_err_m": float(np.hypot(err[0], err[1])),
                      "heading_err_deg": float(np.degrees(abs(wrap_angle(est.pose.heading - row.heading_rad))))})
     return pd.DataFrame(rows)
@@ -389,7 +403,7 @@ def format_traverse_table(summary: dict[str, Any]) -> str:
     return "\n".join(rows)
 
 
-def _angles(option: str, text: str) -> tuple[float, ...]:
+def parse_angles(option: str, text: str) -> tuple[float, ...]:
     """Comma-separated angles (deg) of a CLI option; ValueError naming the option when one is not a number."""
     try:
         return tuple(float(a) for a in text.split(",") if a.strip())
@@ -412,7 +426,8 @@ def main(argv: list[str] | None = None) -> int:
                              "ahead only; e.g. --stereo-pan-deg=-30,0,30 to look around)")
     parser.add_argument("--stereo-pointing", choices=POINTING, default=TraverseRunConfig.stereo_pointing,
                         help="fixed: the --stereo-pan-deg cycle; catalog: each localizer turns the mast towards the "
-                             "catalog craters it expects to detect (default: %(default)s)")
+                             "catalog craters it expects to detect; panorama: one pair at every --stereo-pan-deg "
+                             "pan at each step (default: %(default)s)")
     parser.add_argument("--build-root", type=Path, default=BUILD_ROOT)
     parser.add_argument("--out-dir", type=Path, default=None, help="default: BUILD_ROOT/SITE/traverse")
     args = parser.parse_args(argv)
@@ -422,7 +437,7 @@ def main(argv: list[str] | None = None) -> int:
         config = TraverseRunConfig(steps=args.steps, step_m=args.step_m, seed=args.seed,
                                    heading_noise_deg_per_m=args.heading_noise_deg_per_m,
                                    sensors=tuple(s for s in args.sensors.split(",") if s),
-                                   stereo_pan_deg=_angles("--stereo-pan-deg", args.stereo_pan_deg),
+                                   stereo_pan_deg=parse_angles("--stereo-pan-deg", args.stereo_pan_deg),
                                    stereo_pointing=args.stereo_pointing)
         out_dir = args.out_dir or args.build_root / args.site / "traverse"
         print(format_traverse_table(run_traverse(args.site, config, args.build_root, out_dir)))

@@ -136,3 +136,16 @@ def test_catalog_pointing_renders_each_chosen_pan_once(build_root, tmp_path):
     with pytest.raises(ValueError, match="stereo_pan_deg"):          # a pan cycle is for fixed pointing
         TraverseRunConfig(stereo_pointing="catalog", stereo_pan_deg=(-30.0, 30.0))
     assert TraverseRunConfig(stereo_pan_deg=(-30.0, 30.0)).stereo_pan_deg == (-30.0, 30.0)
+
+
+def test_stereo_panorama_feeds_every_pan_of_a_step_before_moving_on(build_root, tmp_path):
+    cfg = TraverseRunConfig(steps=1, step_m=2.0, sensors=("stereo",), localizers=("pf",),
+                            stereo_pointing="panorama", stereo_pan_deg=(-30.0, 0.0, 30.0))
+    out = tmp_path / "pano"
+    summary = run_traverse("tiny", cfg, build_root=build_root, out_dir=out)
+    steps = pd.read_csv(out / "steps_stereo_pf.csv")
+    assert list(steps.n_frames) == [3, 3] and steps.pan_deg.isna().all()
+    cached = sorted(p.name for p in next((out / "sim" / "stereo_pan").iterdir()).iterdir())
+    assert cached == ["+000.0", "+030.0", "-030.0"]
+    assert len(list((out / "sim" / "stereo_pan").glob("*/+030.0/calib_*.json"))) == 2
+    assert KEYS <= set(summary["stereo"]["pf"])
