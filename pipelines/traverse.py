@@ -5,7 +5,8 @@ and stereo pairs under ``build/NAME/traverse/sim``. For every sensor (lidar, ste
 parametric matcher) the onboard ``Localizer`` then replays the log: odometry + sensor frame -> crater detection ->
 matching against the catalog that the ground pipeline built (``build/NAME/catalog``; never the simulator's truth)
 -> pose. Writes ``summary.json`` (per sensor and localizer: median and 3-sigma position error, 3-sigma heading
-error, dead-reckoning final error, distance, median cycle CPU time, and the diagnostics below), ``traverse.png`` and
+error, dead-reckoning final error, distance, median cycle CPU time per step (all its frames; per frame in
+``cycle_ms_per_frame_median``), and the diagnostics below), ``traverse.png`` and
 ``error_vs_distance.png``. Dead reckoning integrates the same odometry from the same initial belief as the
 localizers; the localizers are given the simulator's odometry noise model (their motion model matches the drive).
 
@@ -75,14 +76,15 @@ class TraverseRunConfig:
         should not look past the end of the simulated terrain and catalog).
     odometry_drift / heading_noise_deg_per_m: the simulated odometry's 1-sigma errors (fraction of the distance;
         deg per metre driven), also the localizers' motion model.
-    stereo_pointing: "fixed" (default) = the stereo mast's pan at step k is entry k mod len of ``stereo_pan_deg``
-        (deg CCW from the rover's +x; (0,) looks ahead only, several angles look around frame by frame);
-        "catalog" = each localizer turns the mast itself before every frame towards the catalog craters it
-        expects to detect (``onboard.Localizer.look_pan``), and the pair is rendered at that pan
-        (``pipelines.traverse_frames``). Not the default: on held-out drives it converged faster on some and
-        locked onto wrong fixes on others (docs/benchmarks/onboard.md, round 6). "panorama" = at every step one
-        pair at each pan of ``stereo_pan_deg`` (e.g. -30, 0, 30), all fed to the localizer before the rover
-        moves on (rendered on demand like "catalog").
+    stereo_pointing / stereo_pan_deg: how the stereo mast looks (pans in deg CCW from the rover's +x).
+        "panorama" (default) = at every step one pair at each pan of ``stereo_pan_deg`` (-30, 0, 30), all fed to
+        the localizer before the rover moves on: three times the ground seen per step, independent of the belief
+        (docs/benchmarks/onboard.md, round 6). "fixed" = one pair per step at entry k mod len of
+        ``stereo_pan_deg`` (``stereo_pan_deg=(0.0,)``: ahead only, the round 1-5 default). "catalog" = one pair
+        per step, the localizer turning the mast towards the catalog craters it expects to detect
+        (``onboard.Localizer.look_pan``; its pans are ``LocalizerConfig.pointing.pans_deg``, ``stereo_pan_deg``
+        is unused); not the default, as it locked onto wrong fixes on held-out drives. Pairs at pans the drive
+        did not log are rendered on demand (``pipelines.traverse_frames``).
     converged_std_m: the localizer counts as converged from the first step whose own position 1-sigma is at most
         this (m; half the default prior's): ``position_err_p997_converged_m`` is the 3-sigma error from there on,
         which leaves out the start-up steps whose error is the initial draw before any crater was in view.
@@ -102,8 +104,8 @@ class TraverseRunConfig:
     margin_m: float = 10.0
     odometry_drift: float = 0.02
     heading_noise_deg_per_m: float = 0.2
-    stereo_pointing: str = "fixed"
-    stereo_pan_deg: tuple[float, ...] = (0.0,)
+    stereo_pointing: str = "panorama"
+    stereo_pan_deg: tuple[float, ...] = (-30.0, 0.0, 30.0)
     converged_std_m: float = 1.0
 
     def __post_init__(self) -> None:
@@ -115,9 +117,6 @@ class TraverseRunConfig:
             raise ValueError("stereo_pan_deg: need at least one pan angle")
         if self.stereo_pointing not in POINTING:
             raise ValueError(f"stereo_pointing: expected one of {POINTING}, got {self.stereo_pointing!r}")
-        if self.stereo_pointing == "catalog" and tuple(self.stereo_pan_deg) != (0.0,):
-            raise ValueError("stereo_pan_deg: a pan cycle needs stereo_pointing='fixed' (catalog pointing chooses "
-                             "its own pans)")
 
 
 def simulate_drive(site_dir: Path, out_dir: Path, config: TraverseRunConfig) -> pd.DataFrame:
@@ -272,6 +271,7 @@ def path_metrics(poses: pd.DataFrame, run: pd.DataFrame, dr: np.ndarray, config:
             "position_err_final_m": float(run.position_err_m.iloc[-1]),
             "dead_reckoning_final_m": float(np.hypot(dr[-1, 0] - last.x_m, dr[-1, 1] - last.y_m)),
             "distance_m": dist, "cycle_ms_median": float(np.median(run.cycle_ms)),
+            "cycle_ms_per_frame_median": float(np.median(run.cycle_ms / run.n_frames)),
             "fix_step": fix_step,
             "position_err_p997_after_fix_m": float(np.percentile(after.position_err_m, 99.7)) if len(after) else None,
             "heading_err_p997_after_fix_deg": float(np.percentile(after.heading_err_deg, 99.7)) if len(after) else None,
@@ -421,13 +421,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--heading-noise-deg-per-m", type=float, default=TraverseRunConfig.heading_noise_deg_per_m,
                         help="odometry heading error, 1-sigma deg per metre (default: %(default)s, wheel odometry)")
     parser.add_argument("--sensors", default=",".join(SENSORS), help="comma list of lidar,stereo")
-    parser.add_argument("--stereo-pan-deg", default="0",
-                        help="comma list of stereo mast pans cycled frame by frame, deg CCW (default: %(default)s = "
-                             "ahead only; e.g. --stereo-pan-deg=-30,0,30 to look around)")
+    parser.add_argument("--stereo-pan-deg", default=",".join(f"{p:g}" for p in TraverseRunConfig.stereo_pan_deg),
+                        help="comma list of stereo mast pans, deg CCW: all of them at each step (panorama) or one "
+                             "per step in turn (fixed; --stereo-pan-deg 0 = ahead only) (default: %(default)s)")
     parser.add_argument("--stereo-pointing", choices=POINTING, default=TraverseRunConfig.stereo_pointing,
-                        help="fixed: the --stereo-pan-deg cycle; catalog: each localizer turns the mast towards the "
-                             "catalog craters it expects to detect; panorama: one pair at every --stereo-pan-deg "
-                             "pan at each step (default: %(default)s)")
+                        help="panorama: one pair at every --stereo-pan-deg pan at each step; fixed: the "
+                             "--stereo-pan-deg cycle; catalog: each localizer turns the mast towards the catalog "
+                             "craters it expects to detect (default: %(default)s)")
     parser.add_argument("--build-root", type=Path, default=BUILD_ROOT)
     parser.add_argument("--out-dir", type=Path, default=None, help="default: BUILD_ROOT/SITE/traverse")
     args = parser.parse_args(argv)

@@ -133,9 +133,8 @@ def test_catalog_pointing_renders_each_chosen_pan_once(build_root, tmp_path):
     assert SensorFrames(site, tmp_path / "other", other, cfg.seed + 1).cache_dir.name != frames.cache_dir.name
     with pytest.raises(ValueError, match="stereo_pointing"):
         TraverseRunConfig(stereo_pointing="sun")
-    with pytest.raises(ValueError, match="stereo_pan_deg"):          # a pan cycle is for fixed pointing
-        TraverseRunConfig(stereo_pointing="catalog", stereo_pan_deg=(-30.0, 30.0))
-    assert TraverseRunConfig(stereo_pan_deg=(-30.0, 30.0)).stereo_pan_deg == (-30.0, 30.0)
+    default = TraverseRunConfig()
+    assert default.stereo_pointing == "panorama" and default.stereo_pan_deg == (-30.0, 0.0, 30.0)
 
 
 def test_stereo_panorama_feeds_every_pan_of_a_step_before_moving_on(build_root, tmp_path):
@@ -145,6 +144,8 @@ def test_stereo_panorama_feeds_every_pan_of_a_step_before_moving_on(build_root, 
     summary = run_traverse("tiny", cfg, build_root=build_root, out_dir=out)
     steps = pd.read_csv(out / "steps_stereo_pf.csv")
     assert list(steps.n_frames) == [3, 3] and steps.pan_deg.isna().all()
+    m = summary["stereo"]["pf"]
+    assert m["cycle_ms_per_frame_median"] == pytest.approx(np.median(steps.cycle_ms / 3))
     cached = sorted(p.name for p in next((out / "sim" / "stereo_pan").iterdir()).iterdir())
     assert cached == ["+000.0", "+030.0", "-030.0"]
     assert len(list((out / "sim" / "stereo_pan").glob("*/+030.0/calib_*.json"))) == 2
