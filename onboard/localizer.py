@@ -37,8 +37,8 @@ from onboard.detect.lidar import LidarDetectorConfig, detect_lidar
 from onboard.detect.prior_guided import CatalogPrior
 from onboard.detect.stereo import StereoDetectorConfig, detect_stereo
 from onboard.detect.types import CraterDetections
-from onboard.estimate import Estimate, check_finite
-from onboard.geometry import Pose, compose, rover_to_map
+from onboard.estimate import Estimate, check_finite, position_std_m
+from onboard.geometry import Pose, rover_to_map
 from onboard.parametric import ParametricConfig, ParametricLocalizer
 from onboard.particle_filter import ParticleFilter, PFConfig
 from onboard.pointing import MastPointer, PointingConfig
@@ -307,15 +307,15 @@ class Localizer:
         """Mast pan (deg, CCW from the rover's +x) for the frame that ``odometry`` (dx forward m, dy left m,
         dheading rad since the last cycle) leads to: the pan of ``config.pointing`` whose view is expected to
         yield the most detections of loaded catalog craters from the predicted pose, given the estimate's
-        uncertainty grown by the odometry model (``onboard.pointing.MastPointer``); 0 (ahead) when none is in
-        reach. Call it before taking the frame, then ``step`` with the same odometry and that frame."""
+        uncertainty propagated through the estimator's own odometry model (``MotionNoise.propagate``;
+        ``onboard.pointing.MastPointer``); 0 (ahead) when none is in reach. Call it before taking the frame, then
+        ``step`` with the same odometry and that frame."""
         dx, dy, dh = (float(v) for v in odometry)
         check_finite("odometry", dx, dy, dh)
-        est, cfg = self.estimator.estimate(), self.config
-        dist = float(np.hypot(dx, dy))
-        position_sigma = float(np.hypot(est.position_std_m, cfg.odometry_noise * dist))
-        heading_sigma = float(np.sqrt(max(est.cov[2, 2], 0.0) + np.radians(cfg.heading_noise_deg_per_m * dist) ** 2))
-        return self.pointer.choose(self.cmap, compose(est.pose, dx, dy, dh), position_sigma, heading_sigma)
+        est = self.estimator.estimate()
+        mean, cov = self.estimator.motion.propagate(est.pose.as_array(), est.cov, dx, dy, dh)
+        return self.pointer.choose(self.cmap, Pose.from_array(mean), position_std_m(cov),
+                                   float(np.sqrt(max(cov[2, 2], 0.0))))
 
     def _detect(self, predicted: Estimate, scan: np.ndarray | None,
                 stereo: tuple[np.ndarray, np.ndarray, Mapping[str, Any]] | None) -> CraterDetections:

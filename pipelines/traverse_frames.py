@@ -37,6 +37,7 @@ class SensorFrames:
         digest.update(f"{seed}|{self.camera!r}".encode())
         self.cache_dir = self.sim_dir / "stereo_pan" / digest.hexdigest()[:12]
         self._terrain = None
+        self._sun: dict[str, float] | None = None
         self.rendered = 0     # pairs rendered on demand by this object (not found in the cache)
 
     def lidar(self, step: int) -> dict[str, Any]:
@@ -65,9 +66,10 @@ class SensorFrames:
         from sim.site import load_terrain
         from sim.traverse import stereo_frame
 
-        if self._terrain is None:
+        if self._terrain is None:           # the site is read once, on the first render
             self._terrain = load_terrain(self.site_dir)
-        sun = json.loads((self.site_dir / "site.json").read_text())["sun"]
+            self._sun = json.loads((self.site_dir / "site.json").read_text())["sun"]
+        sun = self._sun
         row = self.poses.loc[step]
         img_l, img_r, frame_calib = stereo_frame(self._terrain, Pose(row.x_m, row.y_m, row.heading_rad),
                                                  self.camera, sun["azimuth_deg"], sun["incidence_deg"],
