@@ -4,6 +4,8 @@ VENV    := .venv
 PY      := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 SITE    ?= demo
+# torch threads of `make train` (the committed CNN weights were trained with 1; see models/crater_cnn/MODEL_CARD.md)
+TRAIN_THREADS ?= 2
 export PYTHONHASHSEED := 0
 
 .PHONY: demo test test-all train train-lola eval-detect map qa traverse datasets \
@@ -26,8 +28,8 @@ test-all: $(STAMP)      ## every test, slow ones included
 	$(PY) -m pytest -q -n 2 --dist loadfile
 
 ## Ground side.
-train: $(STAMP)         ## retrain the crater CNN into models/ (CPU: ~15 min with native bfloat16, ~50 min in float32)
-	$(PY) -m catalog.detect.train --out models/crater_cnn
+train: $(STAMP)         ## retrain the crater CNN into models/ (2-core CPU: ~34 min in float32, less with native bfloat16)
+	$(PY) -m catalog.detect.train --out models/crater_cnn --threads $(TRAIN_THREADS)
 
 train-lola: $(STAMP)    ## retrain the LOLA global-DEM rim scorer on 0-90 E vs Head 2010 (CPU, ~10 min)
 	$(PY) -m catalog.detect.global_dem_train --lola ../shared/data/lola --out models/lola_rim_scorer
