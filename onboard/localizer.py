@@ -1,4 +1,4 @@
-"""One onboard localization cycle: odometry + a lidar scan, a stereo pair or a stereo panorama -> craters -> pose.
+"""One onboard localization cycle: odometry + a lidar scan or stereo pair -> craters -> pose estimate.
 
 ``Localizer`` owns the catalog window (the GeoParquet tiles around the current estimate, held in a
 ``onboard.tiles.TileCache`` and swapped as the rover nears the window edge), the crater detector (prior-guided by
@@ -26,7 +26,7 @@ import dataclasses
 import logging
 import os
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -48,8 +48,6 @@ log = logging.getLogger(__name__)
 
 Sensor = Literal["lidar", "stereo"]
 EstimatorName = Literal["pf", "parametric"]
-#: a rectified stereo pair: left and right images and the calibration (``onboard.detect.StereoCalibration`` keys)
-StereoPair = tuple[np.ndarray, np.ndarray, Mapping[str, Any]]
 
 
 @dataclass(frozen=True)
@@ -217,8 +215,7 @@ def gate_detections(dets: CraterDetections, predicted: Estimate, cmap: CraterMap
 
 
 class Localizer:
-    """Crater-based localizer for one rover: ``step(odometry, scan=... | stereo=... | stereo_views=...)`` once per
-    sensor frame (a stereo panorama taken at one pose counts as one frame).
+    """Crater-based localizer for one rover: ``step(odometry, scan=... | stereo=...)`` once per sensor frame.
 
     ``catalog_dir`` is a tiled catalog (``build/NAME/catalog``); ``prior`` and ``prior_sigma`` (m, m, rad) the
     initial pose belief in the map frame. Raises FileNotFoundError when the catalog manifest is missing.
@@ -320,21 +317,19 @@ class Localizer:
         return self.pointer.choose(self.cmap, Pose.from_array(mean), position_std_m(cov),
                                    float(np.sqrt(max(cov[2, 2], 0.0))))
 
-    def _detect(self, predicted: Estimate, scan: np.ndarray | None, stereo_views: Sequence[StereoPair]
-                ) -> CraterDetections:
-        """Crater detections of this frame (a lidar scan, or the pairs of ``stereo_views`` pooled, repeats of one
-        crater in overlapping views merged), prior-guided while the prediction is tight enough."""
+    def _detect(self, predicted: Estimate, scan: np.ndarray | None,
+                stereo: tuple[np.ndarray, np.ndarray, Mapping[str, Any]] | None) -> CraterDetections:
+        """Crater detections of this frame, prior-guided while the prediction is tight enough."""
         prior = None
         if self.config.prior_guided and predicted.status == "tracking" \
                 and predicted.position_std_m <= self.config.guide_max_sigma_m and len(self.cmap):
             prior = CatalogPrior(self.cmap, predicted.pose, predicted.position_std_m)
         if scan is not None:
             dets = detect_lidar(scan, self.config.lidar, prior)
+        elif stereo is not None:
+            dets = detect_stereo(stereo[0], stereo[1], stereo[2], self.config.stereo, prior)
         else:
-            dets = CraterDetections.concat([detect_stereo(left, right, calib, self.config.stereo, prior)
-                                            for left, right, calib in stereo_views])
-            if len(stereo_views) > 1:
-                dets = dets.without_duplicates()
+            dets = CraterDetections()
         return dets.select(dets.confidence >= self.config.min_confidence)
 
     def _fuse(self, dets: CraterDetections, predicted: Estimate) -> tuple[np.ndarray, bool]:
@@ -354,27 +349,24 @@ class Localizer:
         return used, False
 
     def step(self, odometry: tuple[float, float, float], scan: np.ndarray | None = None,
-             stereo: StereoPair | None = None, stereo_views: Sequence[StereoPair] | None = None) -> CycleResult:
+             stereo: tuple[np.ndarray, np.ndarray, Mapping[str, Any]] | None = None) -> CycleResult:
         """Run one cycle.
 
-        ``odometry`` = (dx forward m, dy left m, dheading rad) since the previous cycle; then at most one of:
-        ``scan`` a lidar point cloud (N, 3, rover frame), ``stereo`` = (left, right, calib) a rectified pair, or
-        ``stereo_views`` several such pairs taken at this pose (a mast panorama: each calib carries its own pan),
-        whose detections are pooled into one scan for the gate, the lost-track recovery and the update; none =
-        odometry only. Raises ValueError on non-finite odometry or when more than one sensor input is given.
+        ``odometry`` = (dx forward m, dy left m, dheading rad) since the previous cycle; ``scan`` a lidar point
+        cloud (N, 3, rover frame) or ``stereo`` = (left, right, calib) a rectified pair; neither = odometry only.
+        Raises ValueError on non-finite odometry or when both sensors are given.
         """
-        if sum(x is not None for x in (scan, stereo, stereo_views)) > 1:
-            raise ValueError("step: give one of scan, stereo or stereo_views, not several")
+        if scan is not None and stereo is not None:
+            raise ValueError("step: give either scan or stereo, not both")
         dx, dy, dh = (float(v) for v in odometry)
         check_finite("odometry", dx, dy, dh)
-        views = [stereo] if stereo is not None else list(stereo_views or [])
         t0 = time.process_time()
         self.estimator.predict(dx, dy, dh)
         predicted = self.estimator.estimate()
         reloaded = self._needs_reload(predicted.pose)
         if reloaded:
             self._reload(predicted)
-        dets = self._detect(predicted, scan, views)
+        dets = self._detect(predicted, scan, stereo)
         used, recovered = self._fuse(dets, predicted)
         widened = not recovered and self._check_integrity(used)
         return CycleResult(estimate=self.estimator.estimate(), detections=dets, used=used,

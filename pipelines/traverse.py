@@ -39,7 +39,7 @@ from tqdm import tqdm
 from catalog.atomic import atomic_path, write_text_atomic
 from onboard import Pose
 from onboard.crb import PosteriorCRB
-from onboard.detect import LidarDetectorConfig
+from onboard.detect import CraterDetections, LidarDetectorConfig
 from onboard.geometry import compose, rover_to_map, wrap_angle
 from onboard.localizer import GateConfig, Localizer, LocalizerConfig
 from onboard.motion import MotionNoise
@@ -77,9 +77,9 @@ class TraverseRunConfig:
     odometry_drift / heading_noise_deg_per_m: the simulated odometry's 1-sigma errors (fraction of the distance;
         deg per metre driven), also the localizers' motion model.
     stereo_pointing / stereo_pan_deg: how the stereo mast looks (pans in deg CCW from the rover's +x).
-        "panorama" (default) = at every step one pair at each pan of ``stereo_pan_deg`` (-30, 0, 30), fed to the
-        localizer as one frame (``Localizer.step(stereo_views=...)``) before the rover moves on: three times the
-        ground seen per step, independent of the belief (docs/benchmarks/onboard.md, rounds 6-7). "fixed" = one pair per step at entry k mod len of
+        "panorama" (default) = at every step one pair at each pan of ``stereo_pan_deg`` (-30, 0, 30), all fed to
+        the localizer before the rover moves on: three times the ground seen per step, independent of the belief
+        (docs/benchmarks/onboard.md, round 6). "fixed" = one pair per step at entry k mod len of
         ``stereo_pan_deg`` (``stereo_pan_deg=(0.0,)``: ahead only, the round 1-5 default). "catalog" = one pair
         per step, the localizer turning the mast towards the catalog craters it expects to detect
         (``onboard.Localizer.look_pan``; its pans are ``LocalizerConfig.pointing.pans_deg``, ``stereo_pan_deg``
@@ -154,36 +154,37 @@ def dead_reckoning(poses: pd.DataFrame, start: Pose) -> np.ndarray:
     return np.array([p.as_array() for p in out])
 
 
-def _frame(loc: Localizer, frames: SensorFrames, sensor: str, step: int, odometry: tuple[float, float, float],
-           config: TraverseRunConfig) -> tuple[dict[str, Any], int, float | None]:
-    """The sensor frame of one step: (``Localizer.step`` keyword arguments, number of lidar scans or stereo pairs
-    in it, stereo mast pan deg). A stereo panorama is one frame of several pairs (``stereo_views``, pan None)."""
+def _shots(loc: Localizer, frames: SensorFrames, sensor: str, step: int, odometry: tuple[float, float, float],
+           config: TraverseRunConfig) -> list[tuple[tuple[float, float, float], dict[str, Any], float | None]]:
+    """The sensor frames of one step as (odometry, ``Localizer.step`` keyword arguments, stereo mast pan deg):
+    one frame, or one per pan of a stereo panorama (the odometry on the first, none on the others)."""
     if sensor == "lidar":
-        return frames.lidar(step), 1, None
+        return [(odometry, frames.lidar(step), None)]
     if config.stereo_pointing == "catalog":
         pan = loc.look_pan(odometry)
-        return frames.stereo_at(step, pan), 1, pan
+        return [(odometry, frames.stereo_at(step, pan), pan)]
     if config.stereo_pointing == "panorama":
-        views = [frames.stereo_at(step, pan)["stereo"] for pan in config.stereo_pan_deg]
-        return {"stereo_views": views}, len(views), None
-    return frames.stereo(step), 1, config.stereo_pan_deg[step % len(config.stereo_pan_deg)]
+        return [(odometry if k == 0 else (0.0, 0.0, 0.0), frames.stereo_at(step, pan), pan)
+                for k, pan in enumerate(config.stereo_pan_deg)]
+    return [(odometry, frames.stereo(step), config.stereo_pan_deg[step % len(config.stereo_pan_deg)])]
 
 
 def replay(catalog_dir: Path, frames: SensorFrames, poses: pd.DataFrame, sensor: str, estimator: str,
            config: TraverseRunConfig) -> pd.DataFrame:
-    """Replay the drive through one ``Localizer``; one row per step with estimate, errors, timing (CPU ms of the
-    step's cycle) and the stereo mast pan (deg; chosen by the localizer with ``stereo_pointing`` "catalog"; NaN
-    for a panorama, one cycle over all its pairs, counted in ``n_frames``)."""
+    """Replay the drive through one ``Localizer``; one row per step with estimate, errors, timing (CPU ms of all the
+    step's frames) and the stereo mast pan (deg; chosen by the localizer with ``stereo_pointing`` "catalog"; NaN
+    for a panorama, whose frames are counted in ``n_frames``)."""
     loc = Localizer(catalog_dir, initial_belief(poses, config), _prior_sigma(config),
                     localizer_config(config, estimator))
     bound = HeadingBound(catalog_dir, config)
     rows = []
     for row in tqdm(poses.itertuples(index=False), total=len(poses), desc=f"{sensor}/{estimator}", unit="step"):
         odo = (row.odom_dx_m, row.odom_dy_m, row.odom_dheading_rad)
-        frame, n_frames, pan = _frame(loc, frames, sensor, int(row.step), odo, config)
-        result = loc.step(odo, **frame)
-        est, detections = result.estimate, result.detections
-        used = detections.select(result.used)
+        shots = _shots(loc, frames, sensor, int(row.step), odo, config)
+        results = [loc.step(o, **frame) for o, frame, _ in shots]
+        est = results[-1].estimate
+        detections = CraterDetections.concat([r.detections for r in results])
+        used = CraterDetections.concat([r.detections.select(r.used) for r in results])
         truth = Pose(row.x_m, row.y_m, row.heading_rad)
         err = np.array([est.pose.x - row.x_m, est.pose.y - row.y_m])
         heading_bound_deg, n_unexplained = bound.step(truth, odo, used)
@@ -192,14 +193,15 @@ def replay(catalog_dir: Path, frames: SensorFrames, poses: pd.DataFrame, sensor:
                      "position_std_m": est.position_std_m,
                      "position_nees": float(err @ np.linalg.solve(est.cov[:2, :2], err)),
                      "n_used_unexplained": n_unexplained,
-                     "status": est.status, "n_frames": n_frames, "n_detections": len(detections),
+                     "status": est.status, "n_frames": len(shots), "n_detections": len(detections),
                      "n_used": len(used), "n_matched": est.n_matched,
                      "n_guided": int(np.sum(detections.catalog_id >= 0)),
-                     "cycle_ms": result.cycle_ms, "window_reloaded": result.window_reloaded,
-                     "recovered": result.recovered, "widened": result.widened,
+                     "cycle_ms": float(sum(r.cycle_ms for r in results)),
+                     "window_reloaded": any(r.window_reloaded for r in results),
+                     "recovered": any(r.recovered for r in results), "widened": any(r.widened for r in results),
                      "tile_reads": loc.tiles.reads, "tiles_held": len(loc.tiles.tile_ids),
                      "heading_bound_3sigma_deg": heading_bound_deg,
-                     "pan_deg": float("nan") if pan is None else pan,
+                     "pan_deg": shots[0][2] if len(shots) == 1 else float("nan"),
                      "position_err_m": float(np.hypot(err[0], err[1])),
                      "heading_err_deg": float(np.degrees(abs(wrap_angle(est.pose.heading - row.heading_rad))))})
     return pd.DataFrame(rows)

@@ -50,26 +50,6 @@ class CraterDetections:
         """The subset of detections where ``mask`` is true."""
         return CraterDetections(**{c: getattr(self, c)[mask] for c in _COLUMNS})
 
-    def without_duplicates(self, max_diameter_ratio: float = 1.5) -> CraterDetections:
-        """The detections with repeats of one crater removed (e.g. seen in two overlapping stereo views): of two
-        detections fitted to the same catalog crater, or whose centres lie within the smaller radius of each other
-        with diameters within ``max_diameter_ratio``, the less confident goes. A small crater on a larger one's
-        wall is a crater of its own and stays."""
-        order = np.argsort(-self.confidence, kind="stable")
-        kept: list[int] = []
-        for i in order:
-            if not any(self._same_crater(i, k, max_diameter_ratio) for k in kept):
-                kept.append(int(i))
-        return self.select(np.sort(np.asarray(kept, dtype=np.int64)))
-
-    def _same_crater(self, i: int, k: int, max_diameter_ratio: float) -> bool:
-        """Whether detections ``i`` and ``k`` are one crater (see ``without_duplicates``)."""
-        if self.catalog_id[i] >= 0 and self.catalog_id[i] == self.catalog_id[k]:
-            return True
-        d_i, d_k = self.diameter_m[i], self.diameter_m[k]
-        distance = np.hypot(self.x_forward_m[i] - self.x_forward_m[k], self.y_left_m[i] - self.y_left_m[k])
-        return bool(distance <= 0.5 * min(d_i, d_k) and max(d_i, d_k) <= max_diameter_ratio * min(d_i, d_k))
-
     @staticmethod
     def concat(parts: list[CraterDetections]) -> CraterDetections:
         """Concatenate several detection sets."""

@@ -81,7 +81,7 @@ def test_bad_input_and_empty_scans(catalog_dir, scan):
     loc = Localizer(catalog_dir, TRUE_POSE, SIGMA)
     with pytest.raises(ValueError, match="odometry"):
         loc.step((np.nan, 0.0, 0.0), scan=scan)
-    with pytest.raises(ValueError, match="one of scan, stereo or stereo_views"):
+    with pytest.raises(ValueError, match="either scan or stereo"):
         loc.step((0.0, 0.0, 0.0), scan=scan, stereo=(scan, scan, {}))
     for bad in (np.zeros((0, 3)), np.full((500, 3), np.nan), None):
         res = loc.step((1.0, 0.0, 0.0), scan=bad)
@@ -160,43 +160,6 @@ def test_recovery_restarts_wide_after_unexplained_scans(catalog_dir):
     assert not first.recovered and not first.used.any() and first.estimate.status == "tracking"
     second = loc.step((1.0, 0.0, 0.0), scan=np.zeros((0, 3)))
     assert second.recovered and second.estimate.status == "lost"
-
-
-def test_stereo_panorama_pools_its_views_into_one_scan(catalog_dir, monkeypatch):
-    """The pairs of a panorama are one scan: one unexplained crater per view is two per scan, enough for the
-    lost-track recovery, which single pairs with one each never reach; a crater seen in two views counts once."""
-    import onboard.localizer as localizer_module
-
-    per_view = {-30: _dets([(15.0, 15.0, 30.0, 0.5)]), 30: _dets([(15.0, -12.0, 25.0, 0.5)]),
-                0: _dets([(15.2, 14.9, 29.0, 0.4)])}      # the -30 deg crater again, where the views overlap
-    monkeypatch.setattr(localizer_module, "detect_stereo",
-                        lambda left, right, calib, config, prior: per_view[calib["pan_deg"]])
-    pair = (np.zeros((4, 4)), np.zeros((4, 4)))
-    cfg = LocalizerConfig(recovery=RecoveryConfig(max_rejected_scans=2))
-    single = Localizer(catalog_dir, TRUE_POSE, SIGMA, cfg)
-    assert not any(single.step((1.0, 0.0, 0.0), stereo=(*pair, {"pan_deg": -30})).recovered for _ in range(3))
-    pano = Localizer(catalog_dir, TRUE_POSE, SIGMA, cfg)
-    views = [(*pair, {"pan_deg": pan}) for pan in (-30, 0, 30)]
-    first = pano.step((1.0, 0.0, 0.0), stereo_views=views)
-    assert len(first.detections) == 2 and not first.recovered
-    assert first.detections.diameter_m.tolist() == [30.0, 25.0]          # the more confident repeat is kept
-    assert pano.step((1.0, 0.0, 0.0), stereo_views=views).recovered
-    with pytest.raises(ValueError, match="stereo_views"):
-        pano.step((0.0, 0.0, 0.0), stereo=views[0], stereo_views=views)
-
-
-def test_without_duplicates_merges_repeats_and_keeps_nested_craters():
-    dets = CraterDetections.from_rows([
-        {"x_forward_m": 10.0, "y_left_m": 0.0, "diameter_m": 8.0, "sigma_m": 0.5, "confidence": 0.9},
-        {"x_forward_m": 10.8, "y_left_m": 0.5, "diameter_m": 7.0, "sigma_m": 0.5, "confidence": 0.6},   # repeat
-        {"x_forward_m": 12.5, "y_left_m": 0.0, "diameter_m": 2.5, "sigma_m": 0.5, "confidence": 0.5},   # on its wall
-        {"x_forward_m": 30.0, "y_left_m": 5.0, "diameter_m": 6.0, "sigma_m": 0.5, "confidence": 0.4,
-         "catalog_id": 7},
-        {"x_forward_m": 33.0, "y_left_m": 5.0, "diameter_m": 6.0, "sigma_m": 0.5, "confidence": 0.8,
-         "catalog_id": 7}])                                                                               # same id
-    kept = dets.without_duplicates()
-    assert kept.confidence.tolist() == [0.9, 0.5, 0.8]
-    assert len(CraterDetections().without_duplicates()) == 0
 
 
 def test_integrity_evidence_is_negative_for_explained_and_positive_for_unexplained_detections():
