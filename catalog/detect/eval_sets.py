@@ -107,15 +107,26 @@ def sim_truth(craters: pd.DataFrame, x_west_m: float, y_north_m: float, res_m: f
     overprinted site (median +1.5 % for young craters), which is mostly the noise bias of picking the top of an
     asymmetric, rounded crest."""
     diameter = craters["diameter_m"].to_numpy(float)
-    formed_depth = craters["depth_m"].to_numpy(float)
-    depth = craters["apparent_depth_m"].to_numpy(float)
-    depth = np.where(np.isfinite(depth), depth, formed_depth)
+    depth = apparent_depth_m(craters)
     truth = np.column_stack([(craters["x_m"].to_numpy(float) - x_west_m) / res_m - 0.5,
                              (y_north_m - craters["y_m"].to_numpy(float)) / res_m - 0.5, diameter / res_m])
-    visible = (truth[:, 2] >= criteria.min_diameter_px) & (depth / diameter >= criteria.min_apparent_depth_ratio)
+    visible = (truth[:, 2] >= criteria.min_diameter_px) & apparent_visible(craters, criteria)
+    return truth, depth / res_m, visible
+
+
+def apparent_depth_m(craters: pd.DataFrame) -> np.ndarray:
+    """Apparent rim-to-floor depth (m) of each sim truth crater, the formed depth where it is NaN."""
+    depth = craters["apparent_depth_m"].to_numpy(float)
+    return np.where(np.isfinite(depth), depth, craters["depth_m"].to_numpy(float))
+
+
+def apparent_visible(craters: pd.DataFrame, criteria: VisibleTruth = VisibleTruth()) -> np.ndarray:
+    """Bool mask of the sim truth craters that ``criteria`` keeps before its size cut: apparent depth / formed
+    diameter at least ``min_apparent_depth_ratio`` and, with ``drop_obliterated``, not obliterated."""
+    visible = apparent_depth_m(craters) / craters["diameter_m"].to_numpy(float) >= criteria.min_apparent_depth_ratio
     if criteria.drop_obliterated:
         visible &= ~craters["obliterated"].to_numpy(bool)
-    return truth, depth / res_m, visible
+    return visible
 
 
 def nac_val_tiles(repo_root: Path) -> list[str]:

@@ -32,7 +32,7 @@ from catalog.detect.cnn.model import CraterNet, ModelConfig
 from catalog.detect.cnn.nac import DEFAULT_NAC_DIR, VALIDATION_TILES, load_nac_sources, nac_tile_names
 from catalog.detect.cnn.sampler import PatchSampler, SamplerConfig
 from catalog.detect.cnn.sources import Source
-from catalog.detect.cnn.synthetic import DEFAULT_CACHE, SynthConfig, load_synthetic
+from catalog.detect.cnn.synthetic import DEFAULT_CACHE, LABEL_RULES, SynthConfig, load_synthetic
 
 log = logging.getLogger("catalog.detect.train")
 
@@ -167,6 +167,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="cache of synthetic training images (default build/cnn_data)")
     parser.add_argument("--sim-images", type=int, default=64,
                         help="synthetic training images, sim seeds 0..N-1 (64; 0 = real tiles only)")
+    parser.add_argument("--sim-labels", choices=LABEL_RULES, default=SynthConfig.label_rule,
+                        help="which synthetic craters are positives (SynthConfig.label_rule; default degradation)")
     parser.add_argument("--seed", type=int, default=TrainConfig.seed)
     parser.add_argument("--steps", type=int, default=TrainConfig.steps)
     parser.add_argument("--bfloat16", action=argparse.BooleanOptionalAction, default=TrainConfig.bfloat16,
@@ -213,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     config = TrainConfig(steps=200 if args.quick else args.steps, seed=args.seed, bfloat16=args.bfloat16,
                          distill_steps=min(args.distill_steps, 100) if args.quick else args.distill_steps)
-    model_config, sampler_config, synth = ModelConfig(), SamplerConfig(), SynthConfig()
+    model_config, sampler_config, synth = ModelConfig(), SamplerConfig(), SynthConfig(label_rule=args.sim_labels)
     sim_seeds = range(min(args.sim_images, 4) if args.quick else args.sim_images)
     sim_sources = load_synthetic(sim_seeds, args.cache, synth)
     sampler = PatchSampler(train_sources + sim_sources, model_config, sampler_config, seed=config.seed)

@@ -6,7 +6,11 @@ Built once from the trained network by ``InferenceNet(net)`` (``net`` is not mod
   product over the channel axis of the channels_last tensor (PyTorch sends single-thread 1x1 convolutions to a
   slow im2col path with an extra bias copy);
 - the decoder's "nearest 2x upsample, then add" is one broadcast in-place add into the lateral output, so the
-  upsampled map is never materialised.
+  upsampled map is never materialised;
+- under bfloat16 autocast the heads are computed with float32 accuracy from the bfloat16 features
+  (``Pointwise(compensated=True)``): a plain bfloat16 product rounds the heatmap logits by up to ~0.03, which the
+  confidence calibration amplifies (NAC validation fused F1 0.797 against 0.800 in float32), while converting the
+  24-channel features to float32 costs more than the whole head.
 On this project's 2-core Xeon (AVX-512, no AMX) a detection pass costs 12-24 % less CPU time than with eager
 ``CraterNet`` in channels_last; outputs agree to float rounding (tests compare them).
 """
@@ -33,25 +37,43 @@ def _fold_batchnorm(module: nn.Module) -> None:
 
 
 class Pointwise(nn.Module):
-    """A 1x1 convolution as ``x @ W^T + b`` over the channel axis; output channels_last, (N, C_out, H, W)."""
+    """A 1x1 convolution as ``x @ W^T + b`` over the channel axis; output channels_last, (N, C_out, H, W).
 
-    def __init__(self, weight: torch.Tensor, bias: torch.Tensor) -> None:
+    ``compensated``: for a bfloat16 input, return float32 ``x @ W^T + b`` accurate to float32 rounding of the
+    products instead of a bfloat16 result (see :meth:`_compensated`); float32 inputs are unaffected.
+    """
+
+    def __init__(self, weight: torch.Tensor, bias: torch.Tensor, compensated: bool = False) -> None:
         super().__init__()
         self.weight_t = nn.Parameter(weight.reshape(weight.shape[0], -1).t().contiguous(), requires_grad=False)
         self.bias = nn.Parameter(bias.clone(), requires_grad=False)
+        self.compensated = compensated
 
     @classmethod
-    def from_convs(cls, *convs: nn.Conv2d) -> "Pointwise":
+    def from_convs(cls, *convs: nn.Conv2d, compensated: bool = False) -> "Pointwise":
         """One product computing the 1x1 ``convs`` (same input) with their outputs stacked along channels."""
         weight = torch.cat([c.weight.detach() for c in convs])
         bias = torch.cat([c.bias.detach() if c.bias is not None else torch.zeros(c.out_channels) for c in convs])
-        return cls(weight, bias)
+        return cls(weight, bias, compensated)
+
+    def _compensated(self, rows: torch.Tensor) -> torch.Tensor:
+        """float32 ``rows @ W^T + b`` from bfloat16 ``rows`` (P, C_in) with bfloat16 products only: the weights
+        split into a bfloat16 head and tail, and the rounding error of the main product recovered by a second
+        product that subtracts it inside the float32 accumulator (oneDNN adds the bias term before rounding)."""
+        high_w = self.weight_t.to(torch.bfloat16)
+        low_w = (self.weight_t - high_w.float()).to(torch.bfloat16)
+        high = torch.mm(rows, high_w)
+        error = torch.addmm(high, rows, high_w, beta=-1.0)
+        return high.float() + error.float() + torch.mm(rows, low_w).float() + self.bias
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(N, C_in, H, W) -> (N, C_out, H, W), computed on the NHWC view (a copy only if ``x`` is not NHWC)."""
         n, c, h, w = x.shape
         rows = x.permute(0, 2, 3, 1).reshape(-1, c)
-        out = torch.addmm(self.bias, rows, self.weight_t)
+        if self.compensated and rows.dtype == torch.bfloat16:
+            out = self._compensated(rows)
+        else:
+            out = torch.addmm(self.bias, rows, self.weight_t)
         return out.view(n, h, w, -1).permute(0, 3, 1, 2)
 
 
@@ -77,7 +99,7 @@ class InferenceNet(nn.Module):
         self.stages = nn.ModuleList([net.enc1, net.enc2, net.enc3, net.enc4])
         self.lat = nn.ModuleList([Pointwise.from_convs(c) for c in net.lat])
         self.smooth = net.smooth
-        self.head = Pointwise.from_convs(net.heatmap, net.regression)
+        self.head = Pointwise.from_convs(net.heatmap, net.regression, compensated=True)
         self.to(memory_format=torch.channels_last)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

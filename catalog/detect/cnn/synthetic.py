@@ -1,8 +1,10 @@
 """Synthetic training images from ``sim``: random sun, resolution and sensor per seed, cached as .npz.
 
-Each seed draws a terrain, renders it NAC-like and converts the crater truth to image pixels. Craters
-with ``degradation >= SynthConfig.visible_degradation`` are too subdued to be counted by a human (or
-by the real labels we adapt to) and become "don't care" discs instead of positives.
+Each seed draws a terrain, renders it NAC-like and converts the crater truth to image pixels. Craters too
+subdued to be counted by a human (or by the real labels we adapt to) become "don't care" discs instead of
+positives: by default those with ``degradation >= SynthConfig.visible_degradation``; with
+``label_rule="apparent"`` those that the evaluation's visible-truth rule drops (apparent depth / D under 0.05, or
+obliterated; ``catalog.detect.eval_sets.VisibleTruth``), so that training and scoring count the same craters.
 """
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 from tqdm import tqdm
 
 from catalog.atomic import atomic_path
@@ -20,6 +23,7 @@ from catalog.detect.cnn.sources import Source
 
 log = logging.getLogger(__name__)
 
+LABEL_RULES = ("degradation", "apparent")
 DEFAULT_CACHE = Path(__file__).resolve().parents[3] / "build" / "cnn_data"
 
 
@@ -32,7 +36,9 @@ class SynthConfig:
     incidence_deg_range: sun incidence from the zenith, degrees (20, 85); azimuth is uniform 0-360.
     full_well_range: sensor electrons at full scale, log-uniform (1500, 20000): the shot-noise level.
     psf_sigma_range: sensor PSF sigma, pixels (0.4, 1.1).
-    visible_degradation: craters at or above this degradation are ignored, not positives (0.8).
+    visible_degradation: craters at or above this degradation are ignored, not positives (0.8; rule "degradation").
+    label_rule: which craters are positives: "degradation" (formed degradation under ``visible_degradation``) or
+        "apparent" (the evaluation's visible-truth rule on the final height field, no size cut).
     """
 
     image_px: int = 512
@@ -41,10 +47,18 @@ class SynthConfig:
     full_well_range: tuple[float, float] = (1500.0, 20000.0)
     psf_sigma_range: tuple[float, float] = (0.4, 1.1)
     visible_degradation: float = 0.8
+    label_rule: str = "degradation"
+
+    def __post_init__(self) -> None:
+        if self.label_rule not in LABEL_RULES:
+            raise ValueError(f"label_rule: expected one of {LABEL_RULES}, got {self.label_rule!r}")
 
     def key(self) -> str:
         """Short hash of the configuration, naming its cache files."""
-        return hashlib.sha1(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:10]
+        fields = asdict(self)
+        if fields["label_rule"] == "degradation":     # the rule before label_rule existed: same cache names
+            del fields["label_rule"]
+        return hashlib.sha1(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:10]
 
 
 def render_sample(seed: int, config: SynthConfig = SynthConfig()) -> Source:
@@ -63,9 +77,18 @@ def render_sample(seed: int, config: SynthConfig = SynthConfig()) -> Source:
     col = (truth["x_m"].to_numpy() - transform.c) / transform.a - 0.5
     row = (truth["y_m"].to_numpy() - transform.f) / transform.e - 0.5
     circles = np.column_stack([col, row, truth["diameter_m"].to_numpy() / transform.a]).astype(np.float32)
-    visible = truth["degradation"].to_numpy() < config.visible_degradation
+    visible = positive_craters(truth, config)
     return Source(name=f"sim_{seed}", image=image.astype(np.float32) / 255.0, craters=circles[visible],
                   kind="sim", ignored=circles[~visible])
+
+
+def positive_craters(craters: pd.DataFrame, config: SynthConfig = SynthConfig()) -> np.ndarray:
+    """Bool mask over a sim crater table (``sim.terrain``'s truth): which craters are training positives under
+    ``config.label_rule`` (the rest are don't-care)."""
+    if config.label_rule == "apparent":
+        from catalog.detect.eval_sets import apparent_visible
+        return apparent_visible(craters)
+    return craters["degradation"].to_numpy() < config.visible_degradation
 
 
 def load_synthetic(seeds: range | list[int], cache_dir: str | Path, config: SynthConfig = SynthConfig()) -> list[Source]:

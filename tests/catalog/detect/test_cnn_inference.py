@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from catalog.detect.cnn import COLUMNS, DEFAULT_WEIGHTS, CnnDetector, InferenceConfig
-from catalog.detect.cnn.inference_net import InferenceNet, add_upsampled_
+from catalog.detect.cnn.detector import native_bfloat16
+from catalog.detect.cnn.inference_net import InferenceNet, Pointwise, add_upsampled_
 from catalog.detect.cnn.model import CraterNet, ModelConfig
 from catalog.detect.cnn.postprocess import decode_peaks
 from catalog.detect.cnn.tta import SYMMETRY_SETS, Symmetry
@@ -39,6 +40,34 @@ def test_inference_graph_matches_the_network(stride: int) -> None:
     assert got.shape == expected.shape
     assert torch.allclose(got, expected, atol=1e-4, rtol=1e-4)
     assert any(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules())  # the trained net is left as it was
+
+
+def _pointwise_pair() -> tuple[Pointwise, Pointwise, torch.Tensor]:
+    """A 24 -> 4 head with the trained head's bias scale, its compensated twin, and bfloat16 NHWC features."""
+    torch.manual_seed(2)
+    weight, bias = 0.3 * torch.randn(4, 24), torch.tensor([-3.78, 2.29, -0.02, -0.02])
+    x = torch.randn(2, 24, 40, 56).bfloat16().contiguous(memory_format=torch.channels_last)
+    return Pointwise(weight, bias), Pointwise(weight, bias, compensated=True), x
+
+
+def test_compensated_head_leaves_float32_products_alone() -> None:
+    plain, compensated, x = _pointwise_pair()
+    with torch.inference_mode():
+        assert torch.equal(compensated(x.float()), plain(x.float()))
+
+
+@pytest.mark.skipif(not native_bfloat16(), reason="the bfloat16 inference path runs only on CPUs with native bfloat16")
+def test_compensated_head_gives_float32_accuracy_from_bfloat16_features() -> None:
+    """Under bfloat16 autocast the plain product rounds the head's outputs by ~1e-2; the compensated one returns
+    float32 within 1e-4 of the float32 product of the same (bfloat16) features."""
+    plain, compensated, x = _pointwise_pair()
+    with torch.inference_mode():
+        reference = plain(x.float())
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            rounded, exact = plain(x), compensated(x)
+    assert exact.dtype == torch.float32
+    assert (exact - reference).abs().max() < 1e-4
+    assert (rounded.float() - reference).abs().max() > 1e-3
 
 
 def test_add_upsampled_checks_the_sizes() -> None:

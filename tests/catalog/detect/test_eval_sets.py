@@ -40,3 +40,19 @@ def test_truth_overlay_marks_scored_and_dropped_craters(tmp_path):
     # crater 0 (scored) is drawn green, crater 2 (too shallow, dropped) red; each circle passes 10 px left of it
     assert png[100, 90, 1] > 150 > png[100, 90, 2]
     assert png[100, 130, 2] > 150 > png[100, 130, 1]
+
+
+def test_synthetic_training_labels_follow_the_chosen_rule():
+    """The "apparent" rule makes the evaluation's visible craters (size cut aside) the training positives; the
+    default keeps the formed-degradation rule and its cache names."""
+    import pytest
+
+    from catalog.detect.cnn.synthetic import SynthConfig, positive_craters
+
+    craters = _craters().assign(degradation=[0.2, 0.3, 0.5, 0.4, 0.9])
+    assert positive_craters(craters, SynthConfig()).tolist() == [True, True, True, True, False]
+    apparent = SynthConfig(label_rule="apparent")
+    assert positive_craters(craters, apparent).tolist() == [True, True, False, False, True]   # no size cut
+    assert apparent.key() != SynthConfig().key()
+    with pytest.raises(ValueError, match="label_rule"):
+        SynthConfig(label_rule="visible")
