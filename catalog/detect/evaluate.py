@@ -95,7 +95,8 @@ SPEED_VARIANTS = {"fused": ("fused", DetectConfig()), "fused_one_worker": ("fuse
 
 def measure_speed(size_px: int = 2000, repeats: int = 2) -> dict:
     """Wall and CPU time of each :data:`SPEED_VARIANTS` entry on a sim image of ``size_px``^2 at 0.5 m/px
-    (1 km^2 for 2000); the top-level keys are the default "fused" variant's."""
+    (1 km^2 for 2000); the top-level keys are the default "fused" variant's. Also records whether the CNN ran
+    in bfloat16 (native on this CPU: ~1.6x the float32 speed) and the load, since both move the figure."""
     from sim.orbital import orbital_image
     from sim.terrain import TerrainConfig, make_terrain
     terrain = make_terrain(TerrainConfig(size_m=size_px * 0.5, res_m=0.5), seed=9999)
@@ -114,8 +115,9 @@ def measure_speed(size_px: int = 2000, repeats: int = 2) -> dict:
                           "mpx_per_s": mpx / float(np.median(walls)), "mpx_per_cpu_s": mpx / float(np.median(cpus))}
         LOG.info("speed %s: %.2f s wall, %.2f s CPU", name, variants[name]["wall_s_median"],
                  variants[name]["cpu_s_median"])
+    from catalog.detect.cnn.detector import native_bfloat16
     return {"image_px": list(image.shape), **variants["fused"], "variants": variants,
-            "load_average_1min": _load_average()}
+            "load_average_1min": _load_average(), "cnn_bfloat16": native_bfloat16()}
 
 
 def write_truth_overlay(scene: Scene, path: str | Path, scale: int = 2) -> None:
@@ -227,7 +229,8 @@ def main(argv: list[str] | None = None) -> int:
     if "speed" in report:
         sp = report["speed"]
         print(f"== speed == {sp['image_px']} px fused: {sp['wall_s_median']:.2f} s wall ({sp['mpx_per_s']:.2f} Mpx/s), "
-              f"{sp['cpu_s_median']:.2f} s CPU, load average {sp['load_average_1min']}")
+              f"{sp['cpu_s_median']:.2f} s CPU, load average {sp['load_average_1min']}, "
+              f"CNN in {'bfloat16' if sp['cnn_bfloat16'] else 'float32'}")
         for name, v in sp["variants"].items():
             print(f"   {name:<14} {v['wall_s_median']:.2f} s wall ({v['mpx_per_s']:.2f} Mpx/s), "
                   f"{v['cpu_s_median']:.2f} s CPU")

@@ -56,3 +56,16 @@ def test_synthetic_training_labels_follow_the_chosen_rule():
     assert apparent.key() != SynthConfig().key()
     with pytest.raises(ValueError, match="label_rule"):
         SynthConfig(label_rule="visible")
+
+
+def test_speed_record_names_the_variants_and_the_cnn_precision():
+    """The speed section times every variant on a small sim image and says whether the CNN ran in bfloat16."""
+    from catalog.detect.cnn.detector import native_bfloat16
+    from catalog.detect.evaluate import SPEED_VARIANTS, measure_speed
+
+    record = measure_speed(size_px=256, repeats=1)
+    assert record["image_px"] == [256, 256]
+    assert set(record["variants"]) == set(SPEED_VARIANTS)
+    assert all(v["mpx_per_s"] > 0 and v["wall_s_median"] > 0 for v in record["variants"].values())
+    assert record["mpx_per_s"] == record["variants"]["fused"]["mpx_per_s"]
+    assert record["cnn_bfloat16"] is native_bfloat16()
