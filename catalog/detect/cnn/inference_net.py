@@ -48,6 +48,10 @@ class Pointwise(nn.Module):
         self.weight_t = nn.Parameter(weight.reshape(weight.shape[0], -1).t().contiguous(), requires_grad=False)
         self.bias = nn.Parameter(bias.clone(), requires_grad=False)
         self.compensated = compensated
+        # the weights' bfloat16 high and low parts, split once (:meth:`_compensated`)
+        high = self.weight_t.detach().to(torch.bfloat16)
+        self.register_buffer("weight_high", high, persistent=False)
+        self.register_buffer("weight_low", (self.weight_t.detach() - high.float()).to(torch.bfloat16), persistent=False)
 
     @classmethod
     def from_convs(cls, *convs: nn.Conv2d, compensated: bool = False) -> "Pointwise":
@@ -60,11 +64,9 @@ class Pointwise(nn.Module):
         """float32 ``rows @ W^T + b`` from bfloat16 ``rows`` (P, C_in) with bfloat16 products only: the weights
         split into a bfloat16 head and tail, and the rounding error of the main product recovered by a second
         product that subtracts it inside the float32 accumulator (oneDNN adds the bias term before rounding)."""
-        high_w = self.weight_t.to(torch.bfloat16)
-        low_w = (self.weight_t - high_w.float()).to(torch.bfloat16)
-        high = torch.mm(rows, high_w)
-        error = torch.addmm(high, rows, high_w, beta=-1.0)
-        return high.float() + error.float() + torch.mm(rows, low_w).float() + self.bias
+        high = torch.mm(rows, self.weight_high)
+        error = torch.addmm(high, rows, self.weight_high, beta=-1.0)
+        return high.float() + error.float() + torch.mm(rows, self.weight_low).float() + self.bias
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(N, C_in, H, W) -> (N, C_out, H, W), computed on the NHWC view (a copy only if ``x`` is not NHWC)."""

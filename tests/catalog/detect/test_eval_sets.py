@@ -4,9 +4,12 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pandas as pd
+import pytest
 
+from catalog.detect.cnn.detector import native_bfloat16
+from catalog.detect.cnn.synthetic import SynthConfig, positive_craters
 from catalog.detect.eval_sets import Scene, VisibleTruth, sim_truth
-from catalog.detect.evaluate import write_truth_overlay
+from catalog.detect.evaluate import SPEED_VARIANTS, measure_speed, write_truth_overlay
 
 
 def _craters() -> pd.DataFrame:
@@ -45,9 +48,6 @@ def test_truth_overlay_marks_scored_and_dropped_craters(tmp_path):
 def test_synthetic_training_labels_follow_the_chosen_rule():
     """The "apparent" rule makes the evaluation's visible craters (size cut aside) the training positives; the
     default keeps the formed-degradation rule and its cache names."""
-    import pytest
-
-    from catalog.detect.cnn.synthetic import SynthConfig, positive_craters
 
     craters = _craters().assign(degradation=[0.2, 0.3, 0.5, 0.4, 0.9])
     assert positive_craters(craters, SynthConfig()).tolist() == [True, True, True, True, False]
@@ -60,9 +60,6 @@ def test_synthetic_training_labels_follow_the_chosen_rule():
 
 def test_speed_record_names_the_variants_and_the_cnn_precision():
     """The speed section times every variant on a small sim image and says whether the CNN ran in bfloat16."""
-    from catalog.detect.cnn.detector import native_bfloat16
-    from catalog.detect.evaluate import SPEED_VARIANTS, measure_speed
-
     record = measure_speed(size_px=256, repeats=1)
     assert record["image_px"] == [256, 256]
     assert set(record["variants"]) == set(SPEED_VARIANTS)
