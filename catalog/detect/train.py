@@ -4,8 +4,9 @@ Trains :class:`~catalog.detect.cnn.model.CraterNet` on patches of synthetic rend
 the real NAC training tiles (minus the fixed validation tiles), mixed, then fine-tuned on the real tiles
 only (synthetic-to-real adaptation). Then fits the confidence calibration on the validation tiles and
 writes ``crater_cnn.pt`` (state dict) and ``config.json`` (architecture, inference settings,
-calibration, training provenance and validation scores) into ``--out``. A fixed step count and seed
-make the run reproducible; ``--minutes`` caps wall time for experiments (then it is not).
+calibration, training provenance and validation scores) into ``--out``; the saved weights are the moving
+average of the last ~1000 steps' weights (``TrainConfig.ema_decay``). A fixed step count, seed and thread count
+make the run reproducible on one kind of CPU; ``--minutes`` caps wall time for experiments (then it is not).
 """
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from catalog.atomic import atomic_path, write_text_atomic
 from catalog.detect.cnn import validate
@@ -43,7 +45,8 @@ WEIGHTS_NAME = "crater_cnn.pt"
 class TrainConfig:
     """Optimisation schedule.
 
-    steps: optimiser steps in total (6000; 4000 gave NAC validation F1 0.787, 6000 0.796);
+    steps: optimiser steps in total (8000; 4000 gave NAC validation F1 0.787, 6000 0.796; round 9: 8000 with the
+        moving average below, sim tuning F1 +1.5-3 points over 6000);
         finetune_fraction: final share of them on real tiles only (0.25). batch: patches per step (16).
         lr: peak AdamW learning rate of the one-cycle schedule (3e-3). weight_decay: AdamW decay (1e-4).
         seed: seeds torch and the sampler (0).
@@ -60,9 +63,15 @@ class TrainConfig:
     distill_weight: weight of the distillation loss against the label loss (4.0).
     distill_symmetries: symmetries the teacher averages (8, the level-0 test-time augmentation it replaces).
     distill_nac_fraction: share of real patches in the distillation stage (1.0, as the fine-tune it follows).
+    ema_decay: the saved weights are the exponential moving average of the training steps' weights and batch-norm
+        statistics with this decay per step (``torch.optim.swa_utils.AveragedModel``; 0 = the last step's
+        weights). 0.999 reaches ~1000 of the 2000 fine-tune steps back, so the saved network leans from the
+        fine-tuned towards the mixed-training weights of the same basin: sim tuning F1 +1.5-2 points at NAC
+        F1 -0.1 to +0.2 (round 9, docs/benchmarks/detect_cnn.md; 0.9995 gained more on sim but cost NAC up to
+        3 points with 6000 steps). Not applied to the distillation stage.
     """
 
-    steps: int = 6000
+    steps: int = 8000
     finetune_fraction: float = 0.25
     batch: int = 16
     lr: float = 3e-3
@@ -74,14 +83,18 @@ class TrainConfig:
     distill_weight: float = 4.0
     distill_symmetries: int = 8
     distill_nac_fraction: float = 1.0
+    ema_decay: float = 0.999
 
 
 def _optimise(net: CraterNet, sampler: PatchSampler, config: TrainConfig, steps: int, lr: float,
               nac_fraction: Callable[[int], float | None], teacher: TtaTeacher | None,
-              minutes: float | None) -> dict:
+              minutes: float | None, ema_decay: float = 0.0) -> dict:
     """``steps`` AdamW steps (one-cycle to ``lr``) of ``net`` on sampler batches (real share per step from
-    ``nac_fraction``), with the distillation loss when a ``teacher`` is given; returns the training log."""
+    ``nac_fraction``), with the distillation loss when a ``teacher`` is given; with ``ema_decay`` > 0, ``net``
+    ends with the moving average of its weights over the steps. Returns the training log."""
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=config.weight_decay)
+    ema = (AveragedModel(net, multi_avg_fn=get_ema_multi_avg_fn(ema_decay), use_buffers=True)
+           if ema_decay > 0 else None)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=0.1)
     use_bf16 = config.bfloat16 and native_bfloat16()
     start, history, running = time.monotonic(), [], []
@@ -98,6 +111,8 @@ def _optimise(net: CraterNet, sampler: PatchSampler, config: TrainConfig, steps:
         loss.backward()
         opt.step()
         sched.step()
+        if ema is not None:
+            ema.update_parameters(net)
         running.append(parts)
         if (step + 1) % 100 == 0 or step + 1 == steps:
             mean = {k: float(np.mean([r[k] for r in running])) for k in running[0]}
@@ -109,6 +124,8 @@ def _optimise(net: CraterNet, sampler: PatchSampler, config: TrainConfig, steps:
             if minutes is not None and elapsed > 60.0 * minutes:
                 log.warning("stopping at step %d: --minutes %.1f reached", step + 1, minutes)
                 break
+    if ema is not None:
+        net.load_state_dict(ema.module.state_dict())
     net.eval()
     return {"steps_run": step + 1, "train_seconds": round(time.monotonic() - start, 1), "history": history}
 
@@ -120,7 +137,7 @@ def train_network(sampler: PatchSampler, model_config: ModelConfig, config: Trai
     net = CraterNet(model_config)
     finetune_from = int(config.steps * (1.0 - config.finetune_fraction))
     train_log = _optimise(net, sampler, config, config.steps, config.lr,
-                          lambda step: 1.0 if step >= finetune_from else None, None, minutes)
+                          lambda step: 1.0 if step >= finetune_from else None, None, minutes, config.ema_decay)
     return net, train_log
 
 
@@ -168,12 +185,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sim-images", type=int, default=64,
                         help="synthetic training images, sim seeds 0..N-1 (64; 0 = real tiles only)")
     parser.add_argument("--sim-labels", choices=LABEL_RULES, default=SynthConfig.label_rule,
-                        help="which synthetic craters are positives (SynthConfig.label_rule; default degradation)")
+                        help="which synthetic craters are positives (SynthConfig.label_rule; default apparent)")
     parser.add_argument("--seed", type=int, default=TrainConfig.seed)
     parser.add_argument("--steps", type=int, default=TrainConfig.steps)
     parser.add_argument("--bfloat16", action=argparse.BooleanOptionalAction, default=TrainConfig.bfloat16,
                         help="bfloat16 autocast forward pass where the CPU has it natively (default: on, how the "
                              "committed weights were trained; --no-bfloat16 for float32)")
+    parser.add_argument("--ema-decay", type=float, default=TrainConfig.ema_decay,
+                        help="decay per step of the saved weights' moving average (TrainConfig.ema_decay; 0 = the "
+                             "last step's weights)")
     parser.add_argument("--distill-steps", type=int, default=TrainConfig.distill_steps,
                         help="steps of the self-distillation stage after the training steps (see TrainConfig)")
     parser.add_argument("--init", type=Path, default=None,
@@ -185,8 +205,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="smoke run: 200 steps, 4 synthetic images")
     parser.add_argument("--minutes", type=float, default=None, help="wall-time cap (breaks reproducibility)")
     parser.add_argument("--threads", type=int, default=1,
-                        help="torch CPU threads (1: the committed weights were trained so; more threads change "
-                             "the floating-point reduction order and hence the weights slightly)")
+                        help="torch CPU threads (1; `make train` passes 2, as the committed weights were trained; "
+                             "another count changes the floating-point reduction order and hence the weights slightly)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     for name in ("steps", "threads"):
@@ -213,7 +233,10 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if not 0.0 <= args.ema_decay < 1.0:
+        parser.error(f"--ema-decay: must be in [0, 1), got {args.ema_decay}")
     config = TrainConfig(steps=200 if args.quick else args.steps, seed=args.seed, bfloat16=args.bfloat16,
+                         ema_decay=args.ema_decay,
                          distill_steps=min(args.distill_steps, 100) if args.quick else args.distill_steps)
     model_config, sampler_config, synth = ModelConfig(), SamplerConfig(), SynthConfig(label_rule=args.sim_labels)
     sim_seeds = range(min(args.sim_images, 4) if args.quick else args.sim_images)

@@ -2,9 +2,10 @@
 
 Each seed draws a terrain, renders it NAC-like and converts the crater truth to image pixels. Craters too
 subdued to be counted by a human (or by the real labels we adapt to) become "don't care" discs instead of
-positives: by default those with ``degradation >= SynthConfig.visible_degradation``; with
-``label_rule="apparent"`` those that the evaluation's visible-truth rule drops (apparent depth / D under 0.05, or
-obliterated; ``catalog.detect.eval_sets.VisibleTruth``), so that training and scoring count the same craters.
+positives: by default (``label_rule="apparent"``, since round 9) those that the evaluation's visible-truth rule
+drops (apparent depth / D under 0.05, or obliterated; ``catalog.detect.eval_sets.VisibleTruth``), so that training
+and scoring count the same craters; with ``label_rule="degradation"`` (the rule before) those with
+``degradation >= SynthConfig.visible_degradation``.
 """
 from __future__ import annotations
 
@@ -37,8 +38,8 @@ class SynthConfig:
     full_well_range: sensor electrons at full scale, log-uniform (1500, 20000): the shot-noise level.
     psf_sigma_range: sensor PSF sigma, pixels (0.4, 1.1).
     visible_degradation: craters at or above this degradation are ignored, not positives (0.8; rule "degradation").
-    label_rule: which craters are positives: "degradation" (formed degradation under ``visible_degradation``) or
-        "apparent" (the evaluation's visible-truth rule on the final height field, no size cut).
+    label_rule: which craters are positives: "apparent" (the evaluation's visible-truth rule on the final height
+        field, no size cut; the default) or "degradation" (formed degradation under ``visible_degradation``).
     """
 
     image_px: int = 512
@@ -47,7 +48,7 @@ class SynthConfig:
     full_well_range: tuple[float, float] = (1500.0, 20000.0)
     psf_sigma_range: tuple[float, float] = (0.4, 1.1)
     visible_degradation: float = 0.8
-    label_rule: str = "degradation"
+    label_rule: str = "apparent"
 
     def __post_init__(self) -> None:
         if self.label_rule not in LABEL_RULES:

@@ -31,3 +31,18 @@ def test_a_few_steps_run_log_and_are_seeded(bfloat16: bool) -> None:
     assert np.isfinite(log["history"][0]["heat"]) and not net.training
     for a, b in zip(net.state_dict().values(), again.state_dict().values()):
         assert torch.equal(a, b)  # same seed, same thread count: bit-identical weights
+
+
+def test_weight_moving_average_is_seeded_and_replaces_the_last_weights() -> None:
+    torch.set_num_threads(1)
+    last, _ = train_network(noise_sampler(3), ModelConfig(), TrainConfig(steps=4, batch=2, seed=3, bfloat16=False,
+                                                                         ema_decay=0.0))
+    runs = [train_network(noise_sampler(3), ModelConfig(), TrainConfig(steps=4, batch=2, seed=3, bfloat16=False,
+                                                                       ema_decay=0.5))[0] for _ in range(2)]
+    for name, value in runs[0].state_dict().items():
+        assert torch.equal(value, runs[1].state_dict()[name])
+    averaged = {n: v for n, v in runs[0].state_dict().items() if v.is_floating_point()}
+    # every float tensor (weights and batch-norm statistics) is averaged, so none equals the last step's
+    moved = [n for n, v in averaged.items() if not torch.equal(v, last.state_dict()[n])]
+    assert len(moved) == len(averaged)
+    assert not runs[0].training

@@ -46,14 +46,15 @@ def test_truth_overlay_marks_scored_and_dropped_craters(tmp_path):
 
 
 def test_synthetic_training_labels_follow_the_chosen_rule():
-    """The "apparent" rule makes the evaluation's visible craters (size cut aside) the training positives; the
-    default keeps the formed-degradation rule and its cache names."""
+    """The "apparent" rule (the default) makes the evaluation's visible craters (size cut aside) the training
+    positives; the formed-degradation rule keeps the cache names it had before the rule existed."""
 
     craters = _craters().assign(degradation=[0.2, 0.3, 0.5, 0.4, 0.9])
-    assert positive_craters(craters, SynthConfig()).tolist() == [True, True, True, True, False]
-    apparent = SynthConfig(label_rule="apparent")
-    assert positive_craters(craters, apparent).tolist() == [True, True, False, False, True]   # no size cut
-    assert apparent.key() != SynthConfig().key()
+    degradation = SynthConfig(label_rule="degradation")
+    assert positive_craters(craters, degradation).tolist() == [True, True, True, True, False]
+    assert positive_craters(craters, SynthConfig()).tolist() == [True, True, False, False, True]   # no size cut
+    assert degradation.key() == "274086784e"   # the cache files of the committed round-2 training images
+    assert SynthConfig().key() != degradation.key()
     with pytest.raises(ValueError, match="label_rule"):
         SynthConfig(label_rule="visible")
 

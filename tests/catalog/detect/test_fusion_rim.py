@@ -56,7 +56,9 @@ def test_fusion_records_which_detector_gave_the_circle():
 
 
 def test_detect_refines_fused_circles_only_with_the_sun_given():
-    image, col, row, d_px = _one_crater_image(20.0, 0.2, 135.0, 65.0)
+    # a 16 m bowl on smooth ground: the CNN circle is 24-43 % too large there (both the round-2 and the round-9
+    # weights); on a fresher 20 m bowl the round-9 circle (+41 %) lies outside the rim fit's reach
+    image, col, row, d_px = _one_crater_image(16.0, 0.3, 135.0, 65.0)
     sun = {"sun_azimuth_deg": 135.0, "sun_incidence_deg": 65.0}
     given = detect_craters(image=image, resolution_m=RES, **sun)
     unrefined = detect_craters(image=image, resolution_m=RES, config=DetectConfig(image_rim=None), **sun)
