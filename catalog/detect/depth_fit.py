@@ -55,7 +55,11 @@ class DepthFitConfig:
     psf_quantile / psf_min_craters / psf_max_craters: quantile of the per-crater total blur taken as the PSF (0.12;
         on sim tuning seeds 10-15 0.10 / 0.12 / 0.14 gave DTM depth biases -10 / -3 / +1 % and, combined with
         shadow depths, median errors 0.170 / 0.166 / 0.167),
-        over at least 30 well-measured craters (fewer: ``psf_default_px``), from at most 400 (an even subsample);
+        over at least 30 well-measured craters (fewer: ``psf_default_px``), from all craters (None; an int caps
+        them by an even subsample: the former cap of 400 made the estimate depend on which craters the detector
+        reported, and so the depths: on the 2,110 held-out sim craters that two CNN weights both match, 13.6 % and
+        15.1 % median DTM-run depth error with the cap, 13.3 % and 13.4 % without; tuning seeds 10-15 14.5 ->
+        13.6 %, 100-102 12.9 -> 13.2 %; round 9, docs/benchmarks/depth.md);
         well measured = covariance depth sigma below ``psf_max_sigma`` (0.1) of the depth.
     psf_default_px: PSF used when it can be neither given nor estimated (0: depths then include the DTM's blur,
         like a rim-to-floor reading).
@@ -74,7 +78,7 @@ class DepthFitConfig:
     psf_sigma_px: float | None = None
     psf_quantile: float = 0.12
     psf_min_craters: int = 30
-    psf_max_craters: int = 400
+    psf_max_craters: int | None = None
     psf_max_sigma: float = 0.1
     psf_default_px: float = 0.0
     grid_size: int = 17
@@ -294,7 +298,8 @@ def estimate_psf_sigma(height: np.ndarray, circles: np.ndarray, config: DepthFit
     over the well-measured craters (``config.psf_max_sigma``) is the DTM's own blur.
     """
     circles = np.asarray(circles, float).reshape(-1, 3)
-    circles = circles[::max(1, len(circles) // config.psf_max_craters)]
+    if config.psf_max_craters is not None:
+        circles = circles[::max(1, len(circles) // config.psf_max_craters)]
     coarse = replace(config, scales=tuple(np.round(np.arange(0.6, 1.16, 0.1), 2)),
                      roundings=tuple(np.round(np.arange(0.0, 1.21, 0.1), 2)))
     fit = _fit_all(np.asarray(height, np.float32), circles, 0.0, coarse, coarse.roundings, x_scale)

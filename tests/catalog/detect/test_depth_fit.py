@@ -61,6 +61,8 @@ def test_psf_estimated_from_the_craters():
     dtm += rng.normal(0.0, 0.02, dtm.shape).astype(np.float32)
     assert estimate_psf_sigma(dtm, circles) == pytest.approx(2.0, abs=0.5)
     assert estimate_psf_sigma(dtm, circles[:5]) is None  # too few craters to tell
+    # all 49 craters are used by default; a cap subsamples them (here below the 30 needed)
+    assert estimate_psf_sigma(dtm, circles, DepthFitConfig(psf_max_craters=20)) is None
     fit = fit_depths(dtm, circles)  # psf_sigma_px None: estimated
     assert fit.psf_sigma_px == pytest.approx(2.0, abs=0.5)
     assert np.median(np.abs(fit.depth / (0.2 * diameters) - 1.0)) < 0.1
