@@ -185,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sim-images", type=int, default=64,
                         help="synthetic training images, sim seeds 0..N-1 (64; 0 = real tiles only)")
     parser.add_argument("--sim-labels", choices=LABEL_RULES, default=SynthConfig.label_rule,
-                        help="which synthetic craters are positives (SynthConfig.label_rule; default apparent)")
+                        help=f"which synthetic craters are positives (SynthConfig.label_rule; default {SynthConfig.label_rule})")
     parser.add_argument("--seed", type=int, default=TrainConfig.seed)
     parser.add_argument("--steps", type=int, default=TrainConfig.steps)
     parser.add_argument("--bfloat16", action=argparse.BooleanOptionalAction, default=TrainConfig.bfloat16,
@@ -212,6 +212,8 @@ def main(argv: list[str] | None = None) -> int:
     for name in ("steps", "threads"):
         if getattr(args, name) < 1:
             parser.error(f"--{name}: must be >= 1, got {getattr(args, name)}")
+    if not 0.0 <= args.ema_decay < 1.0:
+        parser.error(f"--ema-decay: must be in [0, 1), got {args.ema_decay}")
     for name in ("sim_images", "distill_steps"):
         if getattr(args, name) < 0:
             parser.error(f"--{name.replace('_', '-')}: must be >= 0, got {getattr(args, name)}")
@@ -233,8 +235,6 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    if not 0.0 <= args.ema_decay < 1.0:
-        parser.error(f"--ema-decay: must be in [0, 1), got {args.ema_decay}")
     config = TrainConfig(steps=200 if args.quick else args.steps, seed=args.seed, bfloat16=args.bfloat16,
                          ema_decay=args.ema_decay,
                          distill_steps=min(args.distill_steps, 100) if args.quick else args.distill_steps)

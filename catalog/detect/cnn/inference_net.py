@@ -48,10 +48,11 @@ class Pointwise(nn.Module):
         self.weight_t = nn.Parameter(weight.reshape(weight.shape[0], -1).t().contiguous(), requires_grad=False)
         self.bias = nn.Parameter(bias.clone(), requires_grad=False)
         self.compensated = compensated
-        # the weights' bfloat16 high and low parts, split once (:meth:`_compensated`)
-        high = self.weight_t.detach().to(torch.bfloat16)
-        self.register_buffer("weight_high", high, persistent=False)
-        self.register_buffer("weight_low", (self.weight_t.detach() - high.float()).to(torch.bfloat16), persistent=False)
+        if compensated:  # the weights' bfloat16 high and low parts, split once (:meth:`_compensated`)
+            high = self.weight_t.detach().to(torch.bfloat16)
+            self.register_buffer("weight_high", high, persistent=False)
+            self.register_buffer("weight_low", (self.weight_t.detach() - high.float()).to(torch.bfloat16),
+                                 persistent=False)
 
     @classmethod
     def from_convs(cls, *convs: nn.Conv2d, compensated: bool = False) -> "Pointwise":
