@@ -85,6 +85,8 @@ class TraverseRunConfig:
         (``onboard.Localizer.look_pan``; its pans are ``LocalizerConfig.pointing.pans_deg``, ``stereo_pan_deg``
         is unused); not the default, as it locked onto wrong fixes on held-out drives. Pairs at pans the drive
         did not log are rendered on demand (``pipelines.traverse_frames``).
+    lidar_model: the simulated lidar's beam pattern (``sim.rover.LIDAR_MODELS``: "hdl32", the HDL-32E the
+        detector was tuned on, or the denser "hdl64"), on the mast the detector expects.
     converged_std_m: the localizer counts as converged from the first step whose own position 1-sigma is at most
         this (m; half the default prior's): ``position_err_p997_converged_m`` is the 3-sigma error from there on,
         which leaves out the start-up steps whose error is the initial draw before any crater was in view.
@@ -107,6 +109,7 @@ class TraverseRunConfig:
     stereo_pointing: str = "panorama"
     stereo_pan_deg: tuple[float, ...] = (-30.0, 0.0, 30.0)
     converged_std_m: float = 1.0
+    lidar_model: str = "hdl32"
 
     def __post_init__(self) -> None:
         if set(self.sensors) - set(SENSORS) or set(self.localizers) - set(LOCALIZERS):
@@ -117,6 +120,9 @@ class TraverseRunConfig:
             raise ValueError("stereo_pan_deg: need at least one pan angle")
         if self.stereo_pointing not in POINTING:
             raise ValueError(f"stereo_pointing: expected one of {POINTING}, got {self.stereo_pointing!r}")
+        from sim.rover import LIDAR_MODELS
+        if self.lidar_model not in LIDAR_MODELS:
+            raise ValueError(f"lidar_model: expected one of {sorted(LIDAR_MODELS)}, got {self.lidar_model!r}")
 
 
 def simulate_drive(site_dir: Path, out_dir: Path, config: TraverseRunConfig) -> pd.DataFrame:
@@ -124,7 +130,7 @@ def simulate_drive(site_dir: Path, out_dir: Path, config: TraverseRunConfig) -> 
     from sim.rover import LidarConfig
     from sim.traverse import TraverseConfig, write_traverse
 
-    lidar = LidarConfig(mount_height_m=LidarDetectorConfig().sensor_height_m)   # the mast the detector expects
+    lidar = LidarConfig.model(config.lidar_model, mount_height_m=LidarDetectorConfig().sensor_height_m)
     sim_cfg = TraverseConfig(steps=config.steps, step_m=config.step_m, turn_sigma_deg=config.turn_sigma_deg,
                              course_deg=config.course_deg, waypoints=config.waypoints, start=config.start,
                              margin_m=config.margin_m, odometry_drift=config.odometry_drift,
@@ -428,6 +434,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="panorama: one pair at every --stereo-pan-deg pan at each step; fixed: the "
                              "--stereo-pan-deg cycle; catalog: each localizer turns the mast towards the catalog "
                              "craters it expects to detect (default: %(default)s)")
+    parser.add_argument("--lidar", default=TraverseRunConfig.lidar_model,
+                        help="simulated lidar beam pattern, hdl32 (the HDL-32E) or hdl64 (default: %(default)s)")
     parser.add_argument("--build-root", type=Path, default=BUILD_ROOT)
     parser.add_argument("--out-dir", type=Path, default=None, help="default: BUILD_ROOT/SITE/traverse")
     args = parser.parse_args(argv)
@@ -438,7 +446,7 @@ def main(argv: list[str] | None = None) -> int:
                                    heading_noise_deg_per_m=args.heading_noise_deg_per_m,
                                    sensors=tuple(s for s in args.sensors.split(",") if s),
                                    stereo_pan_deg=parse_angles("--stereo-pan-deg", args.stereo_pan_deg),
-                                   stereo_pointing=args.stereo_pointing)
+                                   stereo_pointing=args.stereo_pointing, lidar_model=args.lidar)
         out_dir = args.out_dir or args.build_root / args.site / "traverse"
         print(format_traverse_table(run_traverse(args.site, config, args.build_root, out_dir)))
         print(f"wrote {out_dir}/summary.json, traverse.png, error_vs_distance.png")

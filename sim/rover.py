@@ -59,6 +59,24 @@ class LidarConfig:
         """Beam elevation angles (rad), ascending."""
         return np.radians(np.linspace(self.elevation_min_deg, self.elevation_max_deg, self.n_beams))
 
+    @classmethod
+    def model(cls, name: str, **overrides: float) -> "LidarConfig":
+        """The named :data:`LIDAR_MODELS` beam pattern with ``overrides`` (e.g. ``mount_height_m``); ValueError
+        names the known models."""
+        if name not in LIDAR_MODELS:
+            raise ValueError(f"lidar model: expected one of {sorted(LIDAR_MODELS)}, got {name!r}")
+        return cls(**{**LIDAR_MODELS[name], **overrides})
+
+
+#: beam patterns of spinning lidars (evenly spaced beams over the vertical field of view; angles in degrees):
+#: "hdl32" the default (Velodyne HDL-32E: 32 beams, +10.67 .. -30.67, 1.33 deg apart), "hdl64" a denser one
+#: (Velodyne HDL-64E-like: 64 beams, +2.0 .. -24.9, 0.43 deg apart, 0.17 deg azimuth steps at 10 Hz), whose
+#: rings lie ~0.9 m apart on flat ground 15 m from a 1.8 m mast, against ~3 m for the HDL-32E
+LIDAR_MODELS: dict[str, dict[str, float]] = {
+    "hdl32": {"n_beams": 32, "elevation_min_deg": -30.67, "elevation_max_deg": 10.67, "azimuth_step_deg": 0.16},
+    "hdl64": {"n_beams": 64, "elevation_min_deg": -24.9, "elevation_max_deg": 2.0, "azimuth_step_deg": 0.17},
+}
+
 
 @dataclass(frozen=True)
 class StereoConfig:

@@ -39,15 +39,13 @@ from onboard.detect import (CatalogPrior, CraterDetections, LidarDetectorConfig,
                             detect_stereo, stereo_cloud)
 from onboard.geometry import Pose, map_to_rover, rover_to_map
 from sim.craters import Morphology, ProfileBank, stamp_crater
-from sim.rover import LidarConfig, StereoConfig, lidar_scan, stereo_pair
+from sim.rover import LIDAR_MODELS, LidarConfig, StereoConfig, lidar_scan, stereo_pair
 from sim.terrain import Terrain, TerrainConfig, make_terrain
 
 log = logging.getLogger("pipelines.bench.onboard")
 
 OUT_JSON = Path("build/bench/onboard_kpp.json")
 TARGET_ID = 999_999     # crater_id of the stamped target crater in the truth table
-# the simulated lidar sits where the detector expects it: on the mast (the sim's own default is 1.0 m)
-LIDAR = LidarConfig(mount_height_m=LidarDetectorConfig().sensor_height_m)
 
 
 @dataclass(frozen=True)
@@ -70,6 +68,9 @@ class KppConfig:
     visible_min_returns / visible_radius_frac / visible_depth_frac: the target's bowl counts as visible when at
         least visible_min_returns sensor returns lie within visible_radius_frac * R of its centre and at least
         visible_depth_frac * its depth below the plain around it (median truth height 1.5-3 R from the centre).
+    lidar_model: beam pattern of the simulated lidar (``sim.rover.LIDAR_MODELS``; "hdl32", the HDL-32E the
+        detector was tuned on); it sits where the detector expects it, on the mast (the sim's own default
+        mount is 1.0 m).
     """
 
     diameters_m: tuple[float, ...] = (5.0, 10.0, 15.0, 20.0)
@@ -91,6 +92,11 @@ class KppConfig:
     visible_min_returns: int = 5
     visible_radius_frac: float = 0.9
     visible_depth_frac: float = 0.1
+    lidar_model: str = "hdl32"
+
+    def lidar(self) -> LidarConfig:
+        """The simulated lidar: ``lidar_model`` at the detector's mast height."""
+        return LidarConfig.model(self.lidar_model, mount_height_m=LidarDetectorConfig().sensor_height_m)
 
 
 def patch_with_crater(seed: int, diameter_m: float, config: KppConfig) -> Terrain:
@@ -155,7 +161,7 @@ def _detect(sensor: str, terrain: Terrain, pose: Pose, seed: int, config: KppCon
     sensor's point cloud (rover frame, m; the lidar returns or the stereo pair's triangulated SGBM cloud).
     """
     if sensor == "lidar":
-        pts = lidar_scan(terrain, pose, LIDAR, seed=seed)
+        pts = lidar_scan(terrain, pose, config.lidar(), seed=seed)
         run = lambda prior: detect_lidar(pts, prior=prior)  # noqa: E731
     else:
         left, right, calib = stereo_pair(terrain, pose, StereoConfig(), config.sun_azimuth_deg,
@@ -325,6 +331,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="comma list of crater diameters (m) to run, e.g. 5,10 (default: all)")
     parser.add_argument("--ranges", type=_floats, default=None,
                         help="comma list of near-rim ranges (m) to run, e.g. 5,10,15 (default: all)")
+    parser.add_argument("--lidar", default=KppConfig.lidar_model, choices=sorted(LIDAR_MODELS),
+                        help=f"simulated lidar beam pattern (default {KppConfig.lidar_model}, the HDL-32E)")
     parser.add_argument("--no-failure-cases", action="store_true", help="skip the stereo failure cases")
     parser.add_argument("--out", type=Path, default=OUT_JSON)
     args = parser.parse_args(argv)
@@ -333,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
     if set(sensors) - {"lidar", "stereo"}:
         print(f"--sensors: expected lidar and/or stereo, got {args.sensors}", file=sys.stderr)
         return 2
-    config = KppConfig()
+    config = KppConfig(lidar_model=args.lidar)
     if args.tune:
         config = dataclasses.replace(config, seeds=config.tuning_seeds)
     if args.quick:

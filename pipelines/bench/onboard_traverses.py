@@ -33,6 +33,7 @@ import numpy as np
 from catalog.atomic import write_text_atomic
 from pipelines.traverse import (BUILD_ROOT, LOCALIZERS, POINTING, SENSORS, TraverseRunConfig, check_built,
                                 format_traverse_table, parse_angles, run_traverse)
+from sim.rover import LIDAR_MODELS
 
 log = logging.getLogger("pipelines.bench.onboard_traverses")
 
@@ -61,7 +62,8 @@ REPEAT_SEED_STEP = 100   # repeat k of a drive uses the drive's seed + k * REPEA
 
 def run_drives(site: str | None, names: list[str], build_root: Path,
                sensors: tuple[str, ...] | None = None, repeats: int = 1, seed_offset: int = 0,
-               stereo_pointing: str | None = None, stereo_pan_deg: tuple[float, ...] | None = None) -> dict[str, Any]:
+               stereo_pointing: str | None = None, stereo_pan_deg: tuple[float, ...] | None = None,
+               lidar_model: str | None = None) -> dict[str, Any]:
     """Run the named drives of ``DRIVES`` on ``site`` (default: each drive's own, ``DRIVE_SITES``) with
     ``sensors`` (default each drive's own); returns {drive: traverse summary + wall seconds}.
 
@@ -73,7 +75,8 @@ def run_drives(site: str | None, names: list[str], build_root: Path,
     the random part of the route): the extra runs are keyed ``<drive>_r<k>``, and ``<drive>_pooled`` holds, per
     sensor and localizer, the median and the worst over the repeats of each metric (``pooled_metrics``).
 
-    ``stereo_pointing`` / ``stereo_pan_deg`` override the drives' ``TraverseRunConfig`` fields of those names.
+    ``stereo_pointing`` / ``stereo_pan_deg`` / ``lidar_model`` override the drives' ``TraverseRunConfig`` fields of
+    those names; runs with another lidar than the default go to ``traverse_bench_<model>[_s<offset>]/``.
 
     With ``site`` None, a drive whose own site is not built is skipped (a warning, and {"skipped": reason} in the
     result) as long as another drive can run; otherwise the missing site raises FileNotFoundError.
@@ -93,11 +96,12 @@ def run_drives(site: str | None, names: list[str], build_root: Path,
             out[name] = {"skipped": missing[name]}
             continue
         base = DRIVES[name] if sensors is None else dataclasses.replace(DRIVES[name], sensors=sensors)
-        overrides = {k: v for k, v in (("stereo_pointing", stereo_pointing), ("stereo_pan_deg", stereo_pan_deg))
-                     if v is not None}
+        overrides = {k: v for k, v in (("stereo_pointing", stereo_pointing), ("stereo_pan_deg", stereo_pan_deg),
+                                       ("lidar_model", lidar_model)) if v is not None}
         base = dataclasses.replace(base, **overrides)
         drive_site = site or DRIVE_SITES[name]
-        bench_dir = build_root / drive_site / ("traverse_bench" + (f"_s{seed_offset}" if seed_offset else ""))
+        lidar_tag = "" if base.lidar_model == TraverseRunConfig.lidar_model else f"_{base.lidar_model}"
+        bench_dir = build_root / drive_site / ("traverse_bench" + lidar_tag + (f"_s{seed_offset}" if seed_offset else ""))
         runs = []
         for k in range(repeats):
             key = name if k == 0 else f"{name}_r{k}"
@@ -148,6 +152,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="override the drives' stereo mast pointing (fixed / catalog / panorama)")
     parser.add_argument("--stereo-pan-deg", default=None,
                         help="override the drives' stereo pans, comma list in deg (the fixed cycle or the panorama)")
+    parser.add_argument("--lidar", choices=sorted(LIDAR_MODELS), default=None,
+                        help=f"override the simulated lidar's beam pattern (default: {TraverseRunConfig.lidar_model})")
     parser.add_argument("--build-root", type=Path, default=BUILD_ROOT)
     parser.add_argument("--out", type=Path, default=OUT_JSON)
     args = parser.parse_args(argv)
@@ -162,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--repeats: need >= 1, got {args.repeats}")
         pans = None if args.stereo_pan_deg is None else parse_angles("--stereo-pan-deg", args.stereo_pan_deg)
         result = run_drives(args.site, names, args.build_root, sensors, args.repeats, args.seed_offset,
-                            args.stereo_pointing, pans)
+                            args.stereo_pointing, pans, args.lidar)
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -115,13 +115,13 @@ def test_kpp_visibility_rule_counts_returns_inside_the_bowl():
     """The KPP's 'bowl visible' rule: a near view sees the bowl; the same scan with the bowl's returns removed
     does not."""
     from onboard.geometry import map_to_rover
-    from pipelines.bench.onboard import LIDAR, KppConfig, bowl_returns, patch_with_crater, view_pose
+    from pipelines.bench.onboard import KppConfig, bowl_returns, patch_with_crater, view_pose
     from sim.rover import lidar_scan as sim_scan
 
     config = KppConfig(patch_m=80.0)
     terrain = patch_with_crater(seed=31, diameter_m=10.0, config=config)
     pose = view_pose(10.0, near_rim_m=5.0, approach_deg=30.0)
-    pts = sim_scan(terrain, pose, LIDAR, seed=1)
+    pts = sim_scan(terrain, pose, config.lidar(), seed=1)
     assert bowl_returns(pts, terrain, pose, config) >= 50
     centre = map_to_rover(pose, np.array([[0.0, 0.0]]))[0]
     outside = np.hypot(pts[:, 0] - centre[0], pts[:, 1] - centre[1]) > 5.0

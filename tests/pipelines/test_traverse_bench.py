@@ -74,3 +74,18 @@ def test_seed_offset_shifts_every_seed_and_the_output_folder(tmp_path, monkeypat
     assert [seed for seed, _ in calls] == [base + 10000, base + 10100]
     assert [out.relative_to(tmp_path).as_posix() for _, out in calls] == [
         "demo/traverse_bench_s10000/apollo", "demo/traverse_bench_s10000/apollo_r1"]
+
+
+def test_lidar_override_reaches_every_drive_and_keeps_its_own_folder(tmp_path, monkeypatch, capsys):
+    _fake_built_site(tmp_path, "demo")
+    calls = []
+    monkeypatch.setattr(onboard_traverses, "run_traverse",
+                        lambda site, config, root, out_dir: calls.append((config.lidar_model, out_dir)) or {})
+    monkeypatch.setattr(onboard_traverses, "format_traverse_table", lambda summary: "")
+    onboard_traverses.run_drives(None, ["apollo"], tmp_path, lidar_model="hdl64", seed_offset=10000)
+    onboard_traverses.run_drives(None, ["apollo"], tmp_path)
+    assert [(model, out.relative_to(tmp_path).as_posix()) for model, out in calls] == [
+        ("hdl64", "demo/traverse_bench_hdl64_s10000/apollo"), ("hdl32", "demo/traverse_bench/apollo")]
+    with pytest.raises(SystemExit):
+        main(["--drives", "apollo", "--lidar", "vlp16", "--build-root", str(tmp_path)])
+    assert "vlp16" in capsys.readouterr().err

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from onboard.geometry import Pose, rover_to_map
-from sim.rover import LidarConfig, StereoConfig, lidar_scan, stereo_pair
+from sim.rover import LIDAR_MODELS, LidarConfig, StereoConfig, lidar_scan, stereo_pair
 from sim.terrain import add_crater, make_terrain
 
 
@@ -92,6 +92,23 @@ def test_panned_stereo_sees_what_the_turned_rover_sees(flat_config):
 def test_bad_lidar_config(kwargs):
     with pytest.raises(ValueError, match="LidarConfig"):
         LidarConfig(**kwargs)
+
+
+def test_lidar_models_set_the_beam_pattern_and_keep_overrides(flat_terrain):
+    assert LidarConfig.model("hdl32") == LidarConfig()                    # the default is the HDL-32E
+    dense = LidarConfig.model("hdl64", mount_height_m=1.8, range_noise_m=0.0)
+    assert dense.n_beams == 64 and dense.mount_height_m == 1.8
+    sparse = LidarConfig(mount_height_m=1.8, range_noise_m=0.0)
+    # rings on flat ground 12-18 m out, where the KPP's 5-10 m craters lie: ~3x as many with the denser pattern
+    rings = {}
+    for name, config in (("hdl32", sparse), ("hdl64", dense)):
+        pts = lidar_scan(flat_terrain, Pose(0.0, 0.0, 0.0), config, seed=0)
+        rng = np.hypot(pts[:, 0], pts[:, 1])
+        rings[name] = np.unique(np.round(rng[(rng > 12.0) & (rng < 18.0)], 1)).size   # one range per ring
+    assert rings["hdl64"] >= 2.5 * rings["hdl32"] >= 2.5
+    with pytest.raises(ValueError, match="hdl64"):
+        LidarConfig.model("vlp16")
+    assert set(LIDAR_MODELS) == {"hdl32", "hdl64"}
 
 
 def test_pose_outside_terrain_rejected(flat_terrain):
