@@ -15,7 +15,9 @@ depression to detect.
 
 Report seeds (3000+) were never used for tuning; ``--tune`` runs the tuning seeds instead (the only ones any
 detector parameter was chosen on). The simulated lidar is mounted at the detector's mast height (1.8 m).
-``--quick`` runs one seed and two azimuths (a smoke run). Writes ``build/bench/onboard_kpp.json``.
+``--quick`` runs one seed and two azimuths (a smoke run). ``--lidar hdl64`` simulates a denser lidar than the HDL-32E
+(``sim.rover.LIDAR_MODELS``; the detector is unchanged). Writes ``build/bench/onboard_kpp.json`` and
+``onboard_kpp.png`` (Pd against range, ``pipelines.bench.onboard_plots``).
 """
 from __future__ import annotations
 
@@ -38,6 +40,7 @@ from onboard import CraterMap
 from onboard.detect import (CatalogPrior, CraterDetections, LidarDetectorConfig, StereoCalibration, detect_lidar,
                             detect_stereo, stereo_cloud)
 from onboard.geometry import Pose, map_to_rover, rover_to_map
+from pipelines.bench.onboard_plots import plot_kpp
 from sim.craters import Morphology, ProfileBank, stamp_crater
 from sim.rover import LIDAR_MODELS, LidarConfig, StereoConfig, lidar_scan, stereo_pair
 from sim.terrain import Terrain, TerrainConfig, make_terrain
@@ -358,7 +361,8 @@ def main(argv: list[str] | None = None) -> int:
     result["wall_s"] = time.perf_counter() - t0
     print(format_tables(result, config))
     write_text_atomic(args.out, json.dumps(result, indent=2))
-    print(f"\nwrote {args.out} in {result['wall_s']:.0f} s")
+    plot_kpp({"": result["kpp"]}, args.out.with_suffix(".png"))
+    print(f"\nwrote {args.out} and {args.out.with_suffix('.png').name} in {result['wall_s']:.0f} s")
     return 0
 
 
