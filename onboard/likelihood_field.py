@@ -33,6 +33,10 @@ class MeasurementConfig:
     position_sigma_m: 1-sigma detection position error used when detections carry no 4th column (m).
     catalog_error_sightings: sightings of one crater over which its fixed catalog error does not average out
         (sets the likelihood tempering of ``tempering``).
+    sighting_max_exponent: cap on the exponent of one sighting whose catalog crater is known (``sighting_exponents``;
+        0.5). The exact shared-error model gives the first sighting of a crater the full exponent 1, which locked a
+        lidar start-up onto a wrong early fix on a tuning drive (a catalog entry with no real crater under it); at
+        0.5 the first sightings still count ~3x the uniform exponent.
     diameter_sigma_m, diameter_sigma_rel: detection diameter error, absolute (m) and relative, in quadrature.
     clutter_per_m2: density of unexplained detections relative to the matched-crater density (1/m^2): sets how far
         a detection may sit from every catalog crater before it counts as clutter (about 3 sigma by default).
@@ -43,6 +47,7 @@ class MeasurementConfig:
 
     position_sigma_m: float = 3.0
     catalog_error_sightings: float = 10.0
+    sighting_max_exponent: float = 0.5
     diameter_sigma_m: float = 1.0
     diameter_sigma_rel: float = 0.05
     clutter_per_m2: float = 1e-4
@@ -59,6 +64,30 @@ class MeasurementConfig:
         catalog is exact).
         """
         return (var_det + var_cat) / (var_det + self.catalog_error_sightings * var_cat)
+
+    def sighting_exponents(self, var_det: float, var_cat: float, sightings: np.ndarray | None) -> np.ndarray | float:
+        """Exponents on the detection likelihoods for detection / catalog position variances (m^2) when each
+        detection's ``sightings`` count is known: k >= 1 for the k-th sighting of the catalog crater it was matched
+        to (e.g. a prior-guided fit), 0 when unknown; None = all unknown (returns the uniform ``tempering``).
+
+        With one catalog error shared by all sightings of a crater, k sightings carry the information of one
+        measurement of variance ``var_cat + var_det / k``: the k-th adds (var_det + var_cat) x (1 / (var_cat +
+        var_det / k) - 1 / (var_cat + var_det / (k - 1))), so the first sighting counts fully and later ones less
+        and less. That increment is capped at ``sighting_max_exponent`` and floored at the uniform exponent (which
+        unknown sightings keep), so repeat sightings still constrain the motion between them as before.
+        """
+        uniform = self.tempering(var_det, var_cat)
+        if sightings is None:
+            return uniform
+        k = np.asarray(sightings, dtype=float)
+        known = k >= 1
+        out = np.full(k.shape, uniform)
+        if known.any() and var_cat > 0.0:
+            kk = k[known]
+            previous = np.where(kk > 1, 1.0 / (var_cat + var_det / np.maximum(kk - 1.0, 1.0)), 0.0)
+            exact = (var_det + var_cat) * (1.0 / (var_cat + var_det / kk) - previous)
+            out[known] = np.maximum(np.minimum(exact, self.sighting_max_exponent), uniform)
+        return out
 
     def diameter_sigma(self, diameter: np.ndarray) -> np.ndarray:
         """1-sigma diameter error (m) of a detection of a crater of ``diameter`` (m)."""

@@ -231,6 +231,7 @@ class Localizer:
         self.estimator = self._make_estimator(prior, prior_sigma)
         self._rejected_scans = 0
         self._cusum = 0.0       # integrity evidence (nats) that the estimate is wrong
+        self.sightings: dict[int, int] = {}   # catalog id -> detections of it fused so far
         self.pointer = MastPointer(config.pointing)
 
     # -- catalog window -----------------------------------------------------------------------------------------
@@ -332,8 +333,20 @@ class Localizer:
             dets = CraterDetections()
         return dets.select(dets.confidence >= self.config.min_confidence)
 
+    def _sighting_counts(self, dets: CraterDetections) -> np.ndarray:
+        """Per detection, which sighting of its catalog crater it is (1 = first; ``sightings`` so far + 1), 0 for
+        detections not matched to a catalog crater."""
+        return np.array([self.sightings.get(int(i), 0) + 1 if i >= 0 else 0 for i in dets.catalog_id], dtype=np.int64)
+
+    def _fused(self, dets: CraterDetections, sightings: np.ndarray) -> None:
+        """Update the estimator with ``dets`` and their ``sightings`` counts, and count them as sighted."""
+        self.estimator.update(dets.as_array(), sightings)
+        for i in dets.catalog_id[dets.catalog_id >= 0]:
+            self.sightings[int(i)] = self.sightings.get(int(i), 0) + 1
+
     def _fuse(self, dets: CraterDetections, predicted: Estimate) -> tuple[np.ndarray, bool]:
-        """Gate ``dets`` against the catalog, update the estimator; returns (used mask, recovered by the
+        """Gate ``dets`` against the catalog, update the estimator (each detection weighted by which sighting of
+        its catalog crater it is, ``MeasurementConfig.sighting_exponents``); returns (used mask, recovered by the
         lost-track recovery)."""
         cfg = self.config
         tracking = predicted.status == "tracking"
@@ -343,9 +356,9 @@ class Localizer:
             self._rejected_scans = 0 if used.any() else self._rejected_scans + 1
             if self._rejected_scans >= cfg.recovery.max_rejected_scans:
                 self._restart_wide(predicted)
-                self.estimator.update(dets.as_array())
+                self._fused(dets, self._sighting_counts(dets))
                 return np.ones(len(dets), dtype=bool), True
-        self.estimator.update(dets.select(used).as_array())
+        self._fused(dets.select(used), self._sighting_counts(dets)[used])
         return used, False
 
     def step(self, odometry: tuple[float, float, float], scan: np.ndarray | None = None,

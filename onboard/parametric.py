@@ -111,7 +111,7 @@ class _MixtureCost:
     """
 
     def __init__(self, z: np.ndarray, cat_xy: np.ndarray, log_w: np.ndarray, s2: np.ndarray, clutter: float,
-                 prior_mean: np.ndarray, prior_info: np.ndarray, data_weight: float = 1.0) -> None:
+                 prior_mean: np.ndarray, prior_info: np.ndarray, data_weight: float | np.ndarray = 1.0) -> None:
         self.zx, self.zy = z[:, 0].copy(), z[:, 1].copy()                  # (k,) rover frame, m
         self.cx, self.cy = cat_xy[..., 0].copy(), cat_xy[..., 1].copy()    # (k, M) map frame, m
         self.median_s2 = _median(s2[np.isfinite(log_w)]) if np.isfinite(log_w).any() else 1.0  # real pairs, m^2
@@ -119,7 +119,9 @@ class _MixtureCost:
         self.neg_inv_s2 = -self.inv_s2
         self.log_w = log_w - np.log(2.0 * np.pi * s2)      # (k, M): log weight and Gaussian normaliser
         self.log_clutter = float(np.log(clutter))
-        self.mu, self.info, self.alpha = prior_mean, prior_info, data_weight  # alpha: likelihood exponent
+        self.mu, self.info = prior_mean, prior_info
+        # alpha: likelihood exponent of each detection (k,)
+        self.alpha = np.broadcast_to(np.asarray(data_weight, dtype=np.float64), self.zx.shape)
         self._key: bytes | None = None
         self._hess_key: bytes | None = None
 
@@ -142,14 +144,14 @@ class _MixtureCost:
         self.p_clutter = floor / denom
         dth = th - self.mu
         dth[2] = wrap_angle(dth[2])
-        self.f = float(-self.alpha * (top + np.log(denom)).sum() + 0.5 * dth @ self.info @ dth)
+        self.f = float(-(self.alpha @ (top + np.log(denom))) + 0.5 * dth @ self.info @ dth)
         g = np.empty((3,) + ux.shape)                      # d e_ab / d theta (3, k, M)
         np.multiply(ux, self.neg_inv_s2, out=g[0])
         np.multiply(uy, self.neg_inv_s2, out=g[1])
         np.multiply(uy * rzx[:, None] - ux * rzy[:, None], self.neg_inv_s2, out=g[2])
         gp = g * p
         gbar = gp.sum(axis=2)                                              # (3, k)
-        self.grad = -self.alpha * gbar.sum(axis=1) + self.info @ dth
+        self.grad = -(gbar @ self.alpha) + self.info @ dth
         self._parts = (rzx, rzy, ux, uy, p, g, gp, gbar)
 
     def fun(self, th: np.ndarray) -> tuple[float, np.ndarray]:
@@ -165,14 +167,14 @@ class _MixtureCost:
             rzx, rzy, ux, uy, p, g, gp, gbar = self._parts
             # Hessian of each e_ab: -(1/S) [[1, 0, v_x], [0, 1, v_y], [v_x, v_y, |v|^2 - u . Rz]], v = (-rzy, rzx),
             # contracted with the responsibilities
-            q = p * self.inv_s2
+            q = p * self.inv_s2 * self.alpha[:, None]
             qa = q.sum(axis=1)
             q_sum = float(qa.sum())
             qvx, qvy = -float(qa @ rzy), float(qa @ rzx)
             q22 = float(qa @ (rzx**2 + rzy**2)) - float((q * (ux * rzx[:, None] + uy * rzy[:, None])).sum())
             curv = np.array([[q_sum, 0.0, qvx], [0.0, q_sum, qvy], [qvx, qvy, q22]])
-            outer = gp.reshape(3, -1) @ g.reshape(3, -1).T
-            self.hess = -self.alpha * (outer - curv - gbar @ gbar.T) + self.info
+            outer = (gp * self.alpha[:, None]).reshape(3, -1) @ g.reshape(3, -1).T
+            self.hess = -(outer - curv - (gbar * self.alpha) @ gbar.T) + self.info
         return self.hess
 
 
@@ -235,17 +237,18 @@ class ParametricLocalizer(GlobalSearchHandoff):
         """Take an accepted global fix as the Gaussian belief and leave the search."""
         self.mean, self.cov, self._global = fix.start.copy(), fix.start_cov.copy(), None
 
-    def _update_local(self, det: np.ndarray) -> None:
-        """Gaussian-mixture fit of checked detections (k, 4) around the current belief."""
+    def _update_local(self, det: np.ndarray, sightings: np.ndarray | None = None) -> None:
+        """Gaussian-mixture fit of checked detections (k, 4) around the current belief, each detection's mixture
+        term raised to its exponent (``MeasurementConfig.sighting_exponents`` of its ``sightings`` count)."""
         if not len(det):
             return
-        cost = self._cost(det)
+        cost = self._cost(det, sightings)
         if cost is None:
             return
         spread = self._prior_spread_m2(det)
         starts = [self.mean.copy()]
         if self.config.coarse_to_fine and spread > self.config.coarse_min_ratio * cost.median_s2:
-            starts = [self._solve(self._cost(det, spread), self.mean.copy()), *self._prior_starts(),
+            starts = [self._solve(self._cost(det, sightings, spread), self.mean.copy()), *self._prior_starts(),
                       *self._pair_starts(cost)]
         modes = [self._laplace(cost, self._solve(cost, x)) for x in starts]
         if self.config.clutter_hypothesis:
@@ -290,7 +293,7 @@ class ParametricLocalizer(GlobalSearchHandoff):
         """The hypothesis that every detection is clutter as a mode: the prior itself, with the cost of clutter
         terms only (its posterior mass exp(-f) sqrt(det cov) is then comparable with the Laplace modes'). A fitted
         optimum within ``mode_merge_m`` of the prior mean has the lower cost and absorbs it (``_distinct``)."""
-        return self.mean.copy(), self.cov.copy(), -cost.alpha * len(cost.zx) * cost.log_clutter
+        return self.mean.copy(), self.cov.copy(), -float(cost.alpha.sum()) * cost.log_clutter
 
     def _laplace(self, cost: _MixtureCost, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         """(mode, Laplace covariance, cost at the mode) for a minimum ``x`` of ``cost``."""
@@ -350,9 +353,10 @@ class ParametricLocalizer(GlobalSearchHandoff):
         rng = _median(np.hypot(det[:, 0], det[:, 1]))
         return position_std_m(self.cov) ** 2 + rng**2 * float(self.cov[2, 2])
 
-    def _cost(self, det: np.ndarray, widen_m2: float = 0.0) -> _MixtureCost | None:
-        """The mixture cost for ``det`` against the catalog craters within reach of the prior, every Gaussian
-        widened by ``widen_m2`` (m^2)."""
+    def _cost(self, det: np.ndarray, sightings: np.ndarray | None = None, widen_m2: float = 0.0
+              ) -> _MixtureCost | None:
+        """The mixture cost for ``det`` (with their ``sightings`` counts, or None) against the catalog craters
+        within reach of the prior, every Gaussian widened by ``widen_m2`` (m^2)."""
         cfg, meas = self.config, self.config.measurement
         sig_pos = position_std_m(self.cov)
         reach = float(np.hypot(det[:, 0], det[:, 1]).max())
@@ -367,7 +371,7 @@ class ParametricLocalizer(GlobalSearchHandoff):
               + self.cmap.sigma[idx][None, :] ** 2 + widen_m2)
         sd = meas.diameter_sigma(d_cat)[None, :]
         log_w = -0.5 * ((det[:, 2, None] - d_cat[None, :]) / sd) ** 2 - np.log(np.sqrt(2.0 * np.pi) * sd)
-        alpha = meas.tempering(_median(sig_det) ** 2, _median(self.cmap.sigma[idx]) ** 2)
+        alpha = meas.sighting_exponents(_median(sig_det) ** 2, _median(self.cmap.sigma[idx]) ** 2, sightings)
         cat_xy, log_w, s2 = self._candidates(det[:, :2], self.cmap.xy[idx], log_w, s2)
         return _MixtureCost(det[:, :2], cat_xy, log_w, s2, cfg.clutter, self.mean.copy(),
                             np.linalg.inv(self.cov), alpha)

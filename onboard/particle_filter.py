@@ -151,8 +151,9 @@ class ParticleFilter(GlobalSearchHandoff):
         """Resample the particles around an accepted global fix."""
         self._start(fix.start, fix.start_cov)
 
-    def _update_local(self, det: np.ndarray) -> None:
-        """Weight the particles by checked detections (k, 4), one likelihood table per sigma group."""
+    def _update_local(self, det: np.ndarray, sightings: np.ndarray | None = None) -> None:
+        """Weight the particles by checked detections (k, 4), one likelihood table per sigma group, each
+        detection's log-likelihood raised to its exponent (``MeasurementConfig.sighting_exponents``)."""
         if not len(det):
             return
         log_l = np.zeros(self.n)
@@ -162,11 +163,13 @@ class ParticleFilter(GlobalSearchHandoff):
             found = self._field_for(det[group], *box)
             if found is None:  # the cloud spread beyond what the particles can sample: search globally again
                 self._start(*self._moments(self._weights()))
-                self._update(det)
+                self._update(det, sightings)
                 return
-            fld, alpha = found
+            fld, (var_det, var_cat) = found
+            alpha = self.config.measurement.sighting_exponents(var_det, var_cat,
+                                                               None if sightings is None else sightings[group])
             ll = fld.log_likelihood(self.particles[:, 0], self.particles[:, 1], self.particles[:, 2], det[group])
-            log_l += alpha * (ll @ np.ones(ll.shape[1], dtype=np.float32))
+            log_l += ll @ np.broadcast_to(np.asarray(alpha, dtype=np.float32), ll.shape[1:])
             scored.append((ll, fld.log_clutter))
         self.log_w += log_l
         self.log_w -= self.log_w.max()
@@ -177,10 +180,10 @@ class ParticleFilter(GlobalSearchHandoff):
             self._resample()
 
     def _field_for(self, det: np.ndarray, p_lo: np.ndarray, p_hi: np.ndarray
-                   ) -> tuple[LikelihoodField, float] | None:
-        """The lookup table for detections of one sigma group and its likelihood exponent; a table is reused
-        while it covers the particles' sensing reach (particle box ``p_lo``-``p_hi``, m, map frame) at a kernel
-        sigma within 15 %, else rebuilt.
+                   ) -> tuple[LikelihoodField, tuple[float, float]] | None:
+        """The lookup table for detections of one sigma group and the detection / catalog position variances
+        (m^2) its likelihood exponents derive from; a table is reused while it covers the particles' sensing reach
+        (particle box ``p_lo``-``p_hi``, m, map frame) at a kernel sigma within 15 %, else rebuilt.
 
         None when, at a rebuild, the particle cloud has grown too wide for the particles to cover it.
         """
@@ -188,25 +191,26 @@ class ParticleFilter(GlobalSearchHandoff):
         sig_det = np.nanmedian(det[:, 3]) if np.isfinite(det[:, 3]).any() else meas.position_sigma_m
         reach = float(np.hypot(det[:, 0], det[:, 1]).max())
         lo, hi = p_lo - reach, p_hi + reach
-        sigma, alpha = self._error_model(sig_det, lo, hi)
+        variances = self._error_model(sig_det, lo, hi)
+        sigma = float(np.sqrt(sum(variances)))
         for i, fld in enumerate(self._fields):
             if fld.contains(lo[0], lo[1], hi[0], hi[1]) and abs(fld.sigma_m / sigma - 1.0) <= 0.15:
                 self._fields.insert(0, self._fields.pop(i))
-                return fld, alpha
+                return fld, variances
         if not self._covered(self._moments(self._weights())[1]):
             return None
         half = max(meas.half_size_m, 0.5 * float((hi - lo).max()) + 20.0)
         center = (float(0.5 * (lo[0] + hi[0])), float(0.5 * (lo[1] + hi[1])))
         self._fields = [LikelihoodField(self.cmap, center, half, sigma, meas)] + \
             self._fields[: self.config.max_fields - 1]
-        return self._fields[0], alpha
+        return self._fields[0], variances
 
     def _error_model(self, sig_det: float, lo: np.ndarray, hi: np.ndarray) -> tuple[float, float]:
-        """Kernel sigma (m: detection and catalog errors combined) and likelihood exponent for the box lo-hi."""
+        """Detection and catalog position variances (m^2) for the box lo-hi: the kernel sigma of the table is
+        their combined sigma, and they set the likelihood exponents."""
         idx = self.cmap.query_bbox(lo[0], lo[1], hi[0], hi[1])
         var_cat = float(np.median(self.cmap.sigma[idx])) ** 2 if len(idx) else 0.0
-        var_det = float(sig_det) ** 2
-        return float(np.sqrt(var_det + var_cat)), self.config.measurement.tempering(var_det, var_cat)
+        return float(sig_det) ** 2, var_cat
 
     def _weights(self) -> np.ndarray:
         """Normalised particle weights (cached until the log-weights change)."""

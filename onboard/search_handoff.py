@@ -34,14 +34,24 @@ class GlobalSearchHandoff:
         else:
             self._propagate(dx, dy, dheading)
 
-    def update(self, detections: np.ndarray) -> None:
-        """Fuse detections (k, 3|4): x_forward_m, y_left_m, diameter_m[, sigma_m] (rover frame); k may be 0."""
-        self._update(check_detections(detections))
+    def update(self, detections: np.ndarray, sightings: np.ndarray | None = None) -> None:
+        """Fuse detections (k, 3|4): x_forward_m, y_left_m, diameter_m[, sigma_m] (rover frame); k may be 0.
 
-    def _update(self, det: np.ndarray) -> None:
-        """``update`` for detections already checked (k, 4; NaN sigma = default)."""
+        ``sightings`` (k,) int, optional: for a detection already matched to a catalog crater (a prior-guided fit),
+        which sighting of that crater it is (1 = first), 0 where unknown; it sets the detection's likelihood
+        exponent (``MeasurementConfig.sighting_exponents``). None = all unknown.
+        """
+        det = check_detections(detections)
+        if sightings is not None:
+            sightings = np.asarray(sightings, dtype=np.int64).reshape(-1)
+            if len(sightings) != len(det) or np.any(sightings < 0):
+                raise ValueError(f"sightings: expected {len(det)} counts >= 0, got {sightings.tolist()}")
+        self._update(det, sightings)
+
+    def _update(self, det: np.ndarray, sightings: np.ndarray | None = None) -> None:
+        """``update`` for detections already checked (k, 4; NaN sigma = default) and their sighting counts."""
         if self._global is None:
-            self._update_local(det)
+            self._update_local(det, sightings)
             return
         fix = self._global.update(det)
         self._n_matched = 0
@@ -60,8 +70,8 @@ class GlobalSearchHandoff:
         """Local-tracking motion update (rover-frame increment)."""
         raise NotImplementedError
 
-    def _update_local(self, det: np.ndarray) -> None:
-        """Local-tracking measurement update with checked detections (k, 4)."""
+    def _update_local(self, det: np.ndarray, sightings: np.ndarray | None) -> None:
+        """Local-tracking measurement update with checked detections (k, 4) and their sighting counts (or None)."""
         raise NotImplementedError
 
     def _start_from_fix(self, fix: GlobalFix) -> None:

@@ -74,7 +74,8 @@ def _save(fig, out: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """CLI: draw the named KPP JSON files into one PNG."""
-    parser = argparse.ArgumentParser(prog="python -m pipelines.bench.onboard_plots", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m pipelines.bench.onboard_plots",
+                                     description=__doc__.splitlines()[0])
     parser.add_argument("out", type=Path, help="PNG to write")
     parser.add_argument("runs", nargs="+", help="LABEL=path of a make bench-onboard JSON")
     args = parser.parse_args(argv)

@@ -207,3 +207,22 @@ def test_look_pan_turns_the_mast_to_the_catalog_craters_at_the_predicted_pose(ca
     assert loc.estimate().pose == before               # looking does not move the belief
     with pytest.raises(ValueError, match="odometry"):
         loc.look_pan((np.nan, 0.0, 0.0))
+
+
+def test_sightings_of_catalog_craters_are_counted_and_passed_to_the_estimator(catalog_dir, scan, monkeypatch):
+    """Each used prior-guided detection counts as one more sighting of its catalog crater; the estimator gets the
+    1-based count of every detection (0 for detections not matched to a catalog crater)."""
+    loc = Localizer(catalog_dir, TRUE_POSE, SIGMA, LocalizerConfig(estimator="pf"))
+    passed = []
+    update = loc.estimator.update
+    monkeypatch.setattr(loc.estimator, "update",
+                        lambda det, sightings=None: passed.append(np.copy(sightings)) or update(det, sightings))
+    first = loc.step((0.0, 0.0, 0.0), scan=scan)
+    fitted = first.detections.catalog_id[first.used & (first.detections.catalog_id >= 0)]
+    assert len(fitted) >= 2 and sorted(loc.sightings) == sorted(int(i) for i in fitted)
+    assert set(loc.sightings.values()) == {1} and np.all(passed[0][passed[0] > 0] == 1)
+    second = loc.step((0.0, 0.0, 0.0), scan=scan)
+    seen = set(fitted.tolist())
+    expected = [(2 if int(i) in seen else 1) if i >= 0 else 0
+                for i in second.detections.select(second.used).catalog_id]
+    assert passed[1].tolist() == expected and expected.count(2) >= 2     # the same craters, sighted again

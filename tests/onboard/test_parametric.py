@@ -17,6 +17,22 @@ def test_gradient_and_hessian_match_finite_differences():
     assert np.allclose(num, cost.hessian(th), atol=1e-3 * np.abs(num).max())
 
 
+def test_derivatives_hold_with_a_likelihood_exponent_per_detection():
+    rng = np.random.default_rng(1)
+    alpha = rng.uniform(0.1, 1.0, 6)
+    args = (rng.normal(0, 20, (6, 2)), rng.normal(0, 20, (6, 9, 2)), rng.normal(0, 1, (6, 9)),
+            rng.uniform(5, 20, (6, 9)), 1e-5, np.array([0.5, 0.2, 0.1]), np.diag([1.0, 2.0, 3.0]))
+    cost = _MixtureCost(*args, alpha)
+    th = np.array([1.0, -0.5, 0.3])
+    assert check_grad(lambda t: cost.fun(t)[0], lambda t: cost.fun(t)[1], th) < 1e-4
+    num = np.array([approx_fprime(th, lambda t: cost.fun(t)[1][i], 1e-6) for i in range(3)])
+    assert np.allclose(num, cost.hessian(th), atol=1e-3 * np.abs(num).max())
+    # equal exponents are the scalar exponent
+    same, scalar = _MixtureCost(*args, np.full(6, 0.7)), _MixtureCost(*args, 0.7)
+    assert same.fun(th)[0] == pytest.approx(scalar.fun(th)[0])
+    np.testing.assert_allclose(same.hessian(th), scalar.hessian(th))
+
+
 def test_update_pulls_towards_the_craters_and_shrinks_covariance():
     rng = np.random.default_rng(2)
     cmap = CraterMap(rng.uniform(-50, 50, 30), rng.uniform(-50, 50, 30), rng.uniform(4, 15, 30))

@@ -86,6 +86,39 @@ def test_tempering_discounts_repeated_catalog_errors():
     assert cfg.tempering(9.0, 4.0) < cfg.tempering(9.0, 1.0)
 
 
+def test_sighting_exponents_front_load_the_first_sightings_of_a_crater():
+    cfg = MeasurementConfig(catalog_error_sightings=10.0, sighting_max_exponent=0.5)
+    var_det, var_cat = 0.09, 0.09                 # equal detection and catalog errors: uniform exponent 2 / 11
+    uniform = cfg.tempering(var_det, var_cat)
+    assert cfg.sighting_exponents(var_det, var_cat, None) == uniform
+    e = cfg.sighting_exponents(var_det, var_cat, np.array([0, 1, 2, 3, 50]))
+    assert e[0] == uniform                        # not matched to a catalog crater: unchanged
+    assert e[1] == 0.5                            # the exact model's 1 for a first sighting, capped
+    assert e[2] == pytest.approx(1.0 / 3.0)       # 2 x (1 / 1.5 - 1 / 2): what a second sighting adds
+    assert e[3] == e[4] == uniform                # later ones: floored at the uniform exponent
+    # an exact catalog: sightings are independent, every one counts fully whatever the cap
+    assert np.all(cfg.sighting_exponents(var_det, 0.0, np.array([0, 1, 7])) == 1.0)
+    # the cap at the uniform exponent is the uniform model
+    flat = MeasurementConfig(sighting_max_exponent=0.0)
+    assert np.all(flat.sighting_exponents(var_det, var_cat, np.array([1, 2, 3])) == flat.tempering(var_det, var_cat))
+
+
+def test_a_first_sighting_tightens_the_particle_filter_more_than_an_unmatched_detection(cmap):
+    rng = np.random.default_rng(4)
+    truth = Pose(10.0, 5.0, 0.5)
+    det = detections_at(cmap, truth, rng, sigma=0.3)
+    det = np.column_stack([det, np.full(len(det), 0.3)])
+    cat = CraterMap(cmap.x, cmap.y, cmap.diameter, sigma=np.full(len(cmap), 0.3))
+    spread = {}
+    for label, sightings in (("unmatched", None), ("first", np.ones(len(det), int))):
+        pf = ParticleFilter(cat, Pose(11.0, 4.0, 0.5), (2.0, 2.0, 0.03), n_particles=4000, seed=3)
+        pf.update(det, sightings)
+        spread[label] = pf.estimate().position_std_m
+    assert spread["first"] < 0.8 * spread["unmatched"]
+    with pytest.raises(ValueError, match="sightings"):
+        pf.update(det, np.ones(len(det) + 1, int))
+
+
 def test_sigma_groups_split_near_and_far_detections():
     groups = sigma_groups(np.array([0.5, 3.0, 0.6, np.nan, 0.9, 2.5]), ratio=2.0)
     assert [g.tolist() for g in groups] == [[0, 2, 4], [5, 1], [3]]
