@@ -169,7 +169,10 @@ class ParticleFilter(GlobalSearchHandoff):
             alpha = self.config.measurement.sighting_exponents(var_det, var_cat,
                                                                None if sightings is None else sightings[group])
             ll = fld.log_likelihood(self.particles[:, 0], self.particles[:, 1], self.particles[:, 2], det[group])
-            log_l += ll @ np.broadcast_to(np.asarray(alpha, dtype=np.float32), ll.shape[1:])
+            if np.ndim(alpha) == 0:   # no sightings given: one exponent, the sum first (as before they existed)
+                log_l += alpha * (ll @ np.ones(ll.shape[1], dtype=np.float32))
+            else:
+                log_l += ll @ alpha.astype(np.float32)
             scored.append((ll, fld.log_clutter))
         self.log_w += log_l
         self.log_w -= self.log_w.max()
