@@ -35,3 +35,16 @@ def test_cli_reads_bench_json_and_rejects_bad_arguments(tmp_path, capsys):
     (tmp_path / "broken.json").write_text("{")
     assert main([str(tmp_path / "c.png"), f"x={tmp_path / 'broken.json'}"]) == 2
     assert "broken.json" in capsys.readouterr().err and not (tmp_path / "c.png").exists()
+
+
+def test_bench_onboard_writes_the_kpp_json_and_its_figure(tmp_path):
+    """``make bench-onboard``'s CLI on one small cell: the JSON has the per-cell table and the PNG sits beside it."""
+    from pipelines.bench.onboard import main as bench_main
+
+    out = tmp_path / "onboard_kpp.json"
+    assert bench_main(["--quick", "--sensors", "lidar", "--diameters", "5", "--ranges", "5", "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["config"]["lidar_model"] == "hdl32"
+    cell = result["kpp"]["lidar"]["cells"]["D=5,r=5"]
+    assert cell["n"] == 2 and 0.0 <= cell["pd"] <= 1.0 and "guided" in cell
+    assert cv2.imread(str(out.with_suffix(".png"))) is not None
