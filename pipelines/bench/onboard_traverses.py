@@ -101,7 +101,8 @@ def run_drives(site: str | None, names: list[str], build_root: Path,
         base = dataclasses.replace(base, **overrides)
         drive_site = site or DRIVE_SITES[name]
         lidar_tag = "" if base.lidar_model == TraverseRunConfig.lidar_model else f"_{base.lidar_model}"
-        bench_dir = build_root / drive_site / ("traverse_bench" + lidar_tag + (f"_s{seed_offset}" if seed_offset else ""))
+        seed_tag = f"_s{seed_offset}" if seed_offset else ""
+        bench_dir = build_root / drive_site / f"traverse_bench{lidar_tag}{seed_tag}"
         runs = []
         for k in range(repeats):
             key = name if k == 0 else f"{name}_r{k}"
