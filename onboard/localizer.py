@@ -338,7 +338,7 @@ class Localizer:
         detections not matched to a catalog crater."""
         return np.array([self.sightings.get(int(i), 0) + 1 if i >= 0 else 0 for i in dets.catalog_id], dtype=np.int64)
 
-    def _fused(self, dets: CraterDetections, sightings: np.ndarray) -> None:
+    def _update_estimator(self, dets: CraterDetections, sightings: np.ndarray) -> None:
         """Update the estimator with ``dets`` and their ``sightings`` counts, and count them as sighted."""
         self.estimator.update(dets.as_array(), sightings)
         for i in dets.catalog_id[dets.catalog_id >= 0]:
@@ -356,9 +356,9 @@ class Localizer:
             self._rejected_scans = 0 if used.any() else self._rejected_scans + 1
             if self._rejected_scans >= cfg.recovery.max_rejected_scans:
                 self._restart_wide(predicted)
-                self._fused(dets, self._sighting_counts(dets))
+                self._update_estimator(dets, self._sighting_counts(dets))
                 return np.ones(len(dets), dtype=bool), True
-        self._fused(dets.select(used), self._sighting_counts(dets)[used])
+        self._update_estimator(dets.select(used), self._sighting_counts(dets)[used])
         return used, False
 
     def step(self, odometry: tuple[float, float, float], scan: np.ndarray | None = None,

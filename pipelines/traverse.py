@@ -45,6 +45,7 @@ from onboard.localizer import GateConfig, Localizer, LocalizerConfig
 from onboard.motion import MotionNoise
 from onboard.tiles import read_craters
 from pipelines.cli import configure_logging, run_job
+from pipelines.figures import save_png
 from pipelines.traverse_frames import SensorFrames
 
 matplotlib.use("Agg")
@@ -291,12 +292,6 @@ def path_metrics(poses: pd.DataFrame, run: pd.DataFrame, dr: np.ndarray, config:
             "tile_reads": int(run.tile_reads.iloc[-1]), "tiles_held_max": int(run.tiles_held.max())}
 
 
-def _save_png(fig: plt.Figure, path: Path) -> None:
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
-
-
 def plot_traverse(poses: pd.DataFrame, runs: dict[str, pd.DataFrame], dr: np.ndarray, catalog_dir: Path,
                   path: Path) -> None:
     """Map view: catalog craters, true path, dead reckoning, every localizer's estimates and, for the first stereo
@@ -326,7 +321,7 @@ def plot_traverse(poses: pd.DataFrame, runs: dict[str, pd.DataFrame], dr: np.nda
     ax.set_ylabel("y north (m)")
     ax.set_title(f"closed-loop traverse against the built catalog ({len(cat['x'])} craters shown)")
     ax.legend(loc="best", fontsize=8)
-    _save_png(fig, path)
+    save_png(fig, path)
 
 
 def plot_errors(poses: pd.DataFrame, runs: dict[str, pd.DataFrame], dr: np.ndarray, path: Path) -> None:
@@ -342,7 +337,7 @@ def plot_errors(poses: pd.DataFrame, runs: dict[str, pd.DataFrame], dr: np.ndarr
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title("position error vs distance")
-    _save_png(fig, path)
+    save_png(fig, path)
 
 
 def check_built(site_name: str, build_root: Path = BUILD_ROOT) -> None:

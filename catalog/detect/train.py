@@ -185,7 +185,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sim-images", type=int, default=64,
                         help="synthetic training images, sim seeds 0..N-1 (64; 0 = real tiles only)")
     parser.add_argument("--sim-labels", choices=LABEL_RULES, default=SynthConfig.label_rule,
-                        help=f"which synthetic craters are positives (SynthConfig.label_rule; default {SynthConfig.label_rule})")
+                        help="which synthetic craters are positives "
+                             f"(SynthConfig.label_rule; default {SynthConfig.label_rule})")
     parser.add_argument("--seed", type=int, default=TrainConfig.seed)
     parser.add_argument("--steps", type=int, default=TrainConfig.steps)
     parser.add_argument("--bfloat16", action=argparse.BooleanOptionalAction, default=TrainConfig.bfloat16,

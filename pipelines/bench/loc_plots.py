@@ -10,9 +10,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.collections import EllipseCollection  # noqa: E402
 import numpy as np  # noqa: E402
 
-from catalog.atomic import atomic_path  # noqa: E402
 from pipelines.bench.loc_run import Run  # noqa: E402
 from pipelines.bench.loc_world import World  # noqa: E402
+from pipelines.figures import save_png  # noqa: E402
 
 _STYLE = {"pf": ("particle filter", "tab:blue"), "gm": ("parametric (GMM)", "tab:orange"),
           "dr": ("dead reckoning", "tab:gray"), "crb": ("posterior CRB (rms)", "k")}
@@ -85,6 +85,4 @@ def traverse_with_particles(run: Run, world: World, title: str, out: Path, margi
 
 def _save(fig, out: Path) -> None:
     fig.tight_layout()
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    save_png(fig, out, dpi=fig.dpi)

@@ -17,7 +17,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from catalog.atomic import atomic_path  # noqa: E402
+from pipelines.figures import save_png  # noqa: E402
 
 #: Pd targets of issue 7 for 5-10 m craters within 15 m, per sensor
 PD_TARGET = {"lidar": 0.9, "stereo": 0.7}
@@ -62,14 +62,8 @@ def plot_kpp(runs: dict[str, dict[str, Any]], out: Path) -> None:
             ax.grid(alpha=0.3)
         axes[row][0].set_ylabel("detection probability")
         axes[row][1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
-    _save(fig, out)
-
-
-def _save(fig, out: Path) -> None:
     fig.tight_layout()
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
-    plt.close(fig)
+    save_png(fig, out)
 
 
 def main(argv: list[str] | None = None) -> int:
