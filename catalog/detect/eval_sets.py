@@ -36,6 +36,8 @@ class Scene:
     metric: optional map of (k, 3) pixel circles to ground-pixel circles for matching, e.g. (k, 4) with
         3-D centres on the sphere for a global equirectangular grid.
     extra_truth_keep: further named truth subsets scored alongside ``truth_keep`` (e.g. sim "all").
+    protocols: stricter scoring protocols (``catalog.detect.scoring.PROTOCOLS``) reported beside the default,
+        for truth that is missing, not known, below the size cut (the NAC labels).
     """
 
     name: str
@@ -53,6 +55,7 @@ class Scene:
     det_region: Callable[[np.ndarray], np.ndarray] | None = None
     metric: Callable[[np.ndarray], np.ndarray] | None = None
     extra_truth_keep: dict[str, np.ndarray] = field(default_factory=dict)
+    protocols: tuple[str, ...] = ()
     info: dict = field(default_factory=dict)
 
 
@@ -146,14 +149,15 @@ def _read_nac_labels(path: Path) -> np.ndarray:
 
 
 def nac_scenes(nac_dir: Path, tiles: list[str]) -> Iterator[Scene]:
-    """Real NAC validation tiles at 0.5 m/px; sun unknown (estimated by the detector); craters >= 8 px."""
+    """Real NAC validation tiles at 0.5 m/px; sun unknown (estimated by the detector); craters >= 8 px (the
+    labels stop there, so the stricter protocols are scored too)."""
     for name in tiles:
         image = cv2.imread(str(nac_dir / f"{name}.png"), cv2.IMREAD_UNCHANGED)
         if image is None:
             raise FileNotFoundError(f"{nac_dir / name}.png: NAC tile not found")
         truth = _read_nac_labels(nac_dir / f"{name}.txt")
         yield Scene(name=name, resolution_m=0.5, truth=truth, truth_keep=truth[:, 2] >= 8.0, min_det_px=8.0,
-                    image=image)
+                    image=image, protocols=("size_cut_both", "every_detection"))
 
 
 def lola_scene(lola_dir: Path, lon_range: tuple[float, float] = (0.0, 180.0), min_px: float = 8.0,

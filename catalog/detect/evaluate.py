@@ -39,9 +39,10 @@ TARGETS = [
 
 
 def run_scene(scene: Scene, method: str, config: DetectConfig = DetectConfig()
-              ) -> tuple[ScoredSet, dict[str, ScoredSet], float]:
-    """Detect on one scene (with ``config``) and score it against ``truth_keep`` and each ``extra_truth_keep``
-    subset; returns those scored sets and the detection wall time (s)."""
+              ) -> tuple[ScoredSet, dict[str, ScoredSet], dict[str, ScoredSet], float]:
+    """Detect on one scene (with ``config``) and score it against ``truth_keep``, each ``extra_truth_keep``
+    subset and under each of the scene's stricter ``protocols``; returns those scored sets (the last two keyed by
+    subset / protocol name) and the detection wall time (s)."""
     start = time.perf_counter()
     found = detect_craters(image=scene.image, dem=scene.dem, resolution_m=None if scene.crs else scene.resolution_m,
                            sun_azimuth_deg=scene.sun_azimuth_deg, sun_incidence_deg=scene.sun_incidence_deg,
@@ -57,18 +58,20 @@ def run_scene(scene: Scene, method: str, config: DetectConfig = DetectConfig()
     depth_px = found["depth_m"].to_numpy(float) / scene.resolution_m
     confidence = found["confidence"].to_numpy(float)
 
-    def score(keep: np.ndarray) -> ScoredSet:
+    def score(keep: np.ndarray, protocol: str = "dont_care") -> ScoredSet:
         return score_scene(det, confidence, truth, keep, det_keep, det_depth=depth_px,
-                           truth_depth=scene.truth_depth_px)
-    return score(scene.truth_keep), {k: score(keep) for k, keep in scene.extra_truth_keep.items()}, elapsed
+                           truth_depth=scene.truth_depth_px, protocol=protocol)
+    return (score(scene.truth_keep), {k: score(keep) for k, keep in scene.extra_truth_keep.items()},
+            {p: score(scene.truth_keep, p) for p in scene.protocols}, elapsed)
 
 
 def evaluate_section(scenes: Iterable[Scene], method: str, name: str, config: DetectConfig = DetectConfig()) -> dict:
-    """Score ``method`` (with ``config``) on every scene; the summary adds per-scene F1, timings and, under
-    ``truth_sets``, the summary against each of the scenes' ``extra_truth_keep`` subsets."""
-    scored, per_scene, extra = [], [], {}
+    """Score ``method`` (with ``config``) on every scene; the summary adds per-scene F1, timings, under
+    ``truth_sets`` the summary against each of the scenes' ``extra_truth_keep`` subsets and under ``protocols``
+    the summary under each of their stricter scoring protocols."""
+    scored, per_scene, extra, strict = [], [], {}, {}
     for scene in scenes:
-        s, others, elapsed = run_scene(scene, method, config)
+        s, others, protocols, elapsed = run_scene(scene, method, config)
         one = summarize([s])
         per_scene.append({"scene": scene.name, "f1": one["f1"], "precision": one["precision"],
                           "recall": one["recall"], "seconds": round(elapsed, 2), **scene.info})
@@ -77,12 +80,16 @@ def evaluate_section(scenes: Iterable[Scene], method: str, name: str, config: De
         scored.append(s)
         for key, other in others.items():
             extra.setdefault(key, []).append(other)
+        for key, other in protocols.items():
+            strict.setdefault(key, []).append(other)
     summary = summarize(scored)
     summary["method"] = method
     summary["scenes"] = per_scene
     summary["median_scene_f1"] = float(np.median([p["f1"] for p in per_scene])) if per_scene else None
     if extra:
         summary["truth_sets"] = {key: summarize(sets) for key, sets in extra.items()}
+    if strict:
+        summary["protocols"] = {key: summarize(sets) for key, sets in strict.items()}
     return summary
 
 
@@ -226,6 +233,9 @@ def main(argv: list[str] | None = None) -> int:
             print(_format_section(name, section))
             for key, other in section.get("truth_sets", {}).items():
                 print(_format_section(f"{name} [{key} truth]", {**other, "method": section["method"]}))
+            for key, other in section.get("protocols", {}).items():
+                print(f"   {name} scored {key}: P {other['precision']:.3f}  R {other['recall']:.3f}  "
+                      f"F1 {other['f1']:.3f}  (detections {other['n_det']}, matched {other['n_tp']})")
     if "speed" in report:
         sp = report["speed"]
         print(f"== speed == {sp['image_px']} px fused: {sp['wall_s_median']:.2f} s wall ({sp['mpx_per_s']:.2f} Mpx/s), "

@@ -1,8 +1,15 @@
 """Scores of one detection table against one truth table under the project's matching rule.
 
-"Don't care" handling: only true craters in ``truth_keep`` count for recall, only detections in
-``det_keep`` for precision; a kept detection matched to a true crater outside ``truth_keep``
-(e.g. just under the size cut) is ignored, neither a hit nor a false alarm.
+"Don't care" handling (the default protocol, ``"dont_care"``): only true craters in ``truth_keep`` count for
+recall, only detections in ``det_keep`` for precision; a kept detection matched to a true crater outside
+``truth_keep`` (e.g. just under the size cut) is ignored, neither a hit nor a false alarm, and a true crater in
+``truth_keep`` counts as found when any detection matches it, also one under the detection size cut.
+
+Where the truth below the size cut is missing rather than known (the NAC labels stop at 8 px), the last clause
+favours a detector that reports craters a little too small, so two stricter protocols are scored beside it
+(``PROTOCOLS``): ``"size_cut_both"`` drops the detections outside ``det_keep`` and the truth outside ``truth_keep``
+before matching (what counting craters above a size does), and ``"every_detection"`` keeps every detection and
+drops only the truth outside ``truth_keep`` (a detection of an unlabelled small crater is a false alarm).
 """
 from __future__ import annotations
 
@@ -30,15 +37,28 @@ class ScoredSet:
     box_result: MatchResult | None
 
 
+#: scoring protocols of ``score_scene`` (see the module docstring)
+PROTOCOLS = ("dont_care", "size_cut_both", "every_detection")
+
+
 def score_scene(det: np.ndarray, confidence: np.ndarray, truth: np.ndarray, truth_keep: np.ndarray,
                 det_keep: np.ndarray, det_depth: np.ndarray | None = None,
-                truth_depth: np.ndarray | None = None) -> ScoredSet:
-    """Match all detections against all true craters, then restrict to the kept subsets (pixels)."""
+                truth_depth: np.ndarray | None = None, protocol: str = "dont_care") -> ScoredSet:
+    """Score detections (pixels) against the truth under ``protocol`` (``PROTOCOLS``): by default match all
+    detections against all true craters, then restrict to the kept subsets. Raises ValueError for an unknown
+    protocol."""
     det = np.asarray(det, float)
     truth = np.asarray(truth, float)
     nan_det, nan_truth = np.full(len(det), np.nan), np.full(len(truth), np.nan)
     det_depth = nan_det if det_depth is None else np.asarray(det_depth, float)
     truth_depth = nan_truth if truth_depth is None else np.asarray(truth_depth, float)
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol: expected one of {PROTOCOLS}, got {protocol!r}")
+    if protocol != "dont_care":
+        d = np.asarray(det_keep, bool) if protocol == "size_cut_both" else np.ones(len(det), bool)
+        t = np.asarray(truth_keep, bool)
+        return score_scene(det[d], np.asarray(confidence, float)[d], truth[t], np.ones(int(t.sum()), bool),
+                           np.ones(int(d.sum()), bool), det_depth[d], truth_depth[t])
     full = match_detections(det, confidence, truth, MatchConfig(rule="circle"))
     result, d_sel = _restrict(full, truth_keep, det_keep)
     box = None

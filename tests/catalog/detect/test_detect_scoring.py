@@ -22,6 +22,24 @@ def test_dont_care_truth_and_small_detections():
     assert out["box_f1"] == pytest.approx(2 / 3)
 
 
+def test_stricter_protocols_for_truth_missing_below_the_size_cut():
+    """A labelled 8.4 px crater found at 7.2 px counts as found only by the don't-care rule; a 9 px detection of
+    nothing labelled is a false alarm under all three; a 6 px detection of nothing is one only with every
+    detection scored."""
+    truth = np.array([[0.0, 0.0, 8.4], [200.0, 0.0, 20.0]])
+    det = np.array([[0.0, 0.0, 7.2], [200.0, 0.0, 21.0], [400.0, 0.0, 9.0], [600.0, 0.0, 6.0]])
+    keep_t, keep_d = truth[:, 2] >= 8, det[:, 2] >= 8
+
+    def scores(protocol):
+        out = summarize([score_scene(det, np.ones(4), truth, keep_t, keep_d, protocol=protocol)])
+        return out["n_det"], out["n_tp"], out["recall"]
+    assert scores("dont_care") == (2, 1, 1.0)
+    assert scores("size_cut_both") == (2, 1, 0.5)
+    assert scores("every_detection") == (4, 2, 1.0)
+    with pytest.raises(ValueError, match="protocol"):
+        score_scene(det, np.ones(4), truth, keep_t, keep_d, protocol="lenient")
+
+
 def test_three_d_centres_match_across_the_grid_seam():
     radius = 1000.0
     lon = np.radians([359.9, 0.05])  # on either side of lon 0
