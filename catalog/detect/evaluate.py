@@ -26,9 +26,13 @@ LOG = logging.getLogger(__name__)
 REPO_ROOT = Path(__file__).resolve().parents[2]
 SHARED_DATA = REPO_ROOT.parent / "shared" / "data"
 
-#: (section, metric key, comparison, threshold) from issue 4
+#: (section, metric key, comparison, threshold) from issue 4; a section may be a path into the report
+#: ("nac_fused/protocols/size_cut_both"), a key may name a diameter bin ("recall@8-12": its row of by_diameter_px)
 TARGETS = [
-    ("nac_fused", "f1", ">=", 0.80),
+    ("nac_fused", "f1", ">=", 0.80), ("nac_fused", "recall@8-12", ">=", 0.70),
+    ("nac_fused/protocols/size_cut_both", "f1", ">=", 0.80),
+    ("nac_fused/protocols/size_cut_both", "recall@8-12", ">=", 0.70),
+    ("nac_fused/protocols/every_detection", "f1", ">=", 0.80),
     ("eval_terrain_dem", "recall", ">=", 0.85), ("eval_terrain_dem", "precision", ">=", 0.80),
     ("lola_dem", "recall", ">=", 0.85), ("lola_dem", "precision", ">=", 0.80),
     ("sim_fused_image", "f1", ">=", 0.95), ("sim_fused_image", "diameter_error_rel_median_abs", "<=", 0.05),
@@ -148,6 +152,21 @@ def write_truth_overlay(scene: Scene, path: str | Path, scale: int = 2) -> None:
             raise ValueError(f"{path}: cannot write the PNG")
 
 
+def target_value(report: dict, section: str, key: str) -> float | None:
+    """The measured value of a ``TARGETS`` entry in ``report``, or None when that section was not run: ``section``
+    is a "/"-separated path of keys, ``key`` a metric or "metric@lo-hi" for the by-diameter row starting at lo."""
+    node: object = report
+    for part in section.split("/"):
+        node = node.get(part) if isinstance(node, dict) else None
+    if not isinstance(node, dict):
+        return None
+    metric, _, size_bin = key.partition("@")
+    if not size_bin:
+        return node.get(metric)
+    lo = float(size_bin.split("-")[0])
+    return next((row.get(metric) for row in node.get("by_diameter_px", []) if row["d_min"] == lo), None)
+
+
 def _load_average() -> float | None:
     try:
         return float(Path("/proc/loadavg").read_text().split()[0])
@@ -247,11 +266,11 @@ def main(argv: list[str] | None = None) -> int:
     report["targets"] = []
     print("== targets ==")
     for section, key, op, threshold in TARGETS:
-        value = report.get(section, {}).get(key)
+        value = target_value(report, section, key)
         met = None if value is None else (value >= threshold if op == ">=" else value <= threshold)
         report["targets"].append({"section": section, "metric": key, "target": f"{op} {threshold}",
                                   "value": value, "met": met})
-        print(f"{section:>22} {key:<32} {op} {threshold:<5} measured {_fmt(value):>7}  "
+        print(f"{section:>38} {key:<32} {op} {threshold:<5} measured {_fmt(value):>7}  "
               f"{'MET' if met else ('not met' if met is not None else 'not run')}")
     write_text_atomic(args.out, json.dumps(report, indent=2, default=float))
     print(f"wrote {args.out}")

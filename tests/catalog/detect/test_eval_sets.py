@@ -67,3 +67,16 @@ def test_speed_record_names_the_variants_and_the_cnn_precision():
     assert all(v["mpx_per_s"] > 0 and v["wall_s_median"] > 0 for v in record["variants"].values())
     assert record["mpx_per_s"] == record["variants"]["fused"]["mpx_per_s"]
     assert record["cnn_bfloat16"] is native_bfloat16()
+
+
+def test_target_values_follow_section_paths_and_diameter_bins():
+    from catalog.detect.evaluate import TARGETS, target_value
+    section = {"f1": 0.7, "by_diameter_px": [{"d_min": 8.0, "d_max": 12.0, "recall": 0.4},
+                                             {"d_min": 12.0, "d_max": 16.0, "recall": 0.9}]}
+    report = {"nac_fused": {"f1": 0.8, "by_diameter_px": [], "protocols": {"size_cut_both": section}}}
+    assert target_value(report, "nac_fused", "f1") == 0.8
+    assert target_value(report, "nac_fused/protocols/size_cut_both", "f1") == 0.7
+    assert target_value(report, "nac_fused/protocols/size_cut_both", "recall@8-12") == 0.4
+    assert target_value(report, "nac_fused", "recall@8-12") is None          # bin absent
+    assert target_value(report, "lola_dem", "recall") is None                # section not run
+    assert all(target_value({}, s, k) is None for s, k, _, _ in TARGETS)
