@@ -58,10 +58,13 @@ def run(args: argparse.Namespace) -> int:
     azimuth = args.sun_azimuth if args.sun_azimuth is not None else (image.sun_azimuth_deg if image else None)
     incidence = args.sun_incidence if args.sun_incidence is not None else (image.sun_incidence_deg if image else None)
     start = time.perf_counter()
-    table = detect_craters(
-        image=image.data if image is not None else None, dem=dem.data if dem is not None else None,
-        resolution_m=args.resolution, sun_azimuth_deg=azimuth, sun_incidence_deg=incidence, method=args.method,
-        transform=reference.transform, crs=reference.crs)
+    try:
+        table = detect_craters(
+            image=image.data if image is not None else None, dem=dem.data if dem is not None else None,
+            resolution_m=args.resolution, sun_azimuth_deg=azimuth, sun_incidence_deg=incidence, method=args.method,
+            transform=reference.transform, crs=reference.crs)
+    except ValueError as exc:       # the detector names the array ("image: ..."); the user needs the file too
+        raise ValueError(f"{', '.join(str(p) for p in (args.image, args.dem) if p)}: {exc}") from exc
     with atomic_path(args.out) as tmp:
         pq.write_table(pa.Table.from_pandas(table, preserve_index=False), tmp)
     LOG.info("%d craters in %.1f s -> %s", len(table), time.perf_counter() - start, args.out)

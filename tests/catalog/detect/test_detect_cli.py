@@ -70,6 +70,7 @@ def test_bad_inputs(scene, tmp_path, capsys):
     (tmp_path / "empty.png").write_bytes(b"")
     (tmp_path / "junk.png").write_bytes(b"not an image at all")
     _write_tif(tmp_path / "nan.tif", np.full((64, 64), np.nan, np.float32))
+    cv2.imwrite(str(tmp_path / "blank.png"), np.full((64, 64), 128, np.uint8))
     cases = [
         ("--image", tmp_path / "empty.png", "--resolution", 0.5),
         ("--image", tmp_path / "junk.png", "--resolution", 0.5),
@@ -77,12 +78,14 @@ def test_bad_inputs(scene, tmp_path, capsys):
         ("--dem", tmp_path / "nan.tif"),
         ("--image", scene / "nac.tif", "--resolution", 2.0),   # disagrees with the GeoTIFF
         ("--image", scene / "nac.png", "--resolution", -1),
+        ("--image", tmp_path / "blank.png", "--resolution", 0.5),       # readable, but no contrast at all
     ]
     for args in cases:
         out = tmp_path / "bad.parquet"
         code, err = _run(capsys, *args, "--out", out)
         assert code == 2, args
         assert err.startswith("error: ") and err.count("\n") == 1, err
+        assert str(args[1]) in err or "--resolution" in err, err          # names the file or the option
         assert not out.exists() and not list(tmp_path.glob(".bad.parquet*"))
 
 
@@ -101,6 +104,7 @@ def test_cnn_method_without_weights_is_a_clear_error(scene, capsys, monkeypatch)
     monkeypatch.setattr(pipeline, "load_cnn", lambda weights=None, threads=None: (None, "w.pt: CNN weights not found"))
     code, err = _run(capsys, "--image", scene / "nac.tif", "--method", "cnn", "--out", scene / "cnn.parquet")
     assert code == 2 and "method: 'cnn' is unavailable (w.pt: CNN weights not found)" in err
+    assert err.startswith(f"error: {scene / 'nac.tif'}: ")
     assert not (scene / "cnn.parquet").exists()
     code, _ = _run(capsys, "--image", scene / "nac.tif", "--method", "fused", "--out", scene / "fused.parquet")
     assert code == 0 and len(pd.read_parquet(scene / "fused.parquet")) > 0  # classical fallback
