@@ -35,7 +35,7 @@ train-lola: $(STAMP)    ## retrain the LOLA global-DEM rim scorer on 0-90 E vs H
 	$(PY) -m catalog.detect.global_dem_train --lola ../shared/data/lola --out models/lola_rim_scorer
 
 eval-detect: $(STAMP)   ## detector precision/recall on held-out sim sites, NAC validation tiles and LOLA
-	$(PY) -m catalog.detect.evaluate --out build/bench/detect.json
+	$(PY) -m catalog.detect.evaluate --out build/bench/detect.json --nac-overlay build/bench/nac_scores.png
 
 map: $(STAMP)           ## build the crater catalog of SITE (default: demo) into build/SITE/catalog
 	$(PY) -m pipelines.map --site $(SITE)

@@ -15,10 +15,12 @@ from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from catalog.atomic import atomic_path, write_text_atomic
 from catalog.detect.eval_sets import (SIM_SEED0, Scene, eval_terrain_scenes, lola_scene, nac_scenes, nac_val_tiles,
                                       sim_scenes)
+from catalog.detect.matching import MatchConfig, match_detections
 from catalog.detect.pipeline import DetectConfig, detect_craters, load_cnn
 from catalog.detect.scoring import ScoredSet, score_scene, summarize
 
@@ -42,16 +44,21 @@ TARGETS = [
 ]
 
 
+def run_detector(scene: Scene, method: str, config: DetectConfig = DetectConfig()) -> tuple[pd.DataFrame, float]:
+    """``detect_craters`` on one scene's inputs; returns its table and the wall time (s)."""
+    start = time.perf_counter()
+    found = detect_craters(image=scene.image, dem=scene.dem, resolution_m=None if scene.crs else scene.resolution_m,
+                           sun_azimuth_deg=scene.sun_azimuth_deg, sun_incidence_deg=scene.sun_incidence_deg,
+                           method=method, transform=scene.transform, crs=scene.crs, config=config)
+    return found, time.perf_counter() - start
+
+
 def run_scene(scene: Scene, method: str, config: DetectConfig = DetectConfig()
               ) -> tuple[ScoredSet, dict[str, ScoredSet], dict[str, ScoredSet], float]:
     """Detect on one scene (with ``config``) and score it against ``truth_keep``, each ``extra_truth_keep``
     subset and under each of the scene's stricter ``protocols``; returns those scored sets (the last two keyed by
     subset / protocol name) and the detection wall time (s)."""
-    start = time.perf_counter()
-    found = detect_craters(image=scene.image, dem=scene.dem, resolution_m=None if scene.crs else scene.resolution_m,
-                           sun_azimuth_deg=scene.sun_azimuth_deg, sun_incidence_deg=scene.sun_incidence_deg,
-                           method=method, transform=scene.transform, crs=scene.crs, config=config)
-    elapsed = time.perf_counter() - start
+    found, elapsed = run_detector(scene, method, config)
     det = found[["image_col_px", "image_row_px", "image_diameter_px"]].to_numpy(float)
     det_keep = det[:, 2] >= scene.min_det_px
     if scene.det_region is not None:
@@ -131,9 +138,10 @@ def measure_speed(size_px: int = 2000, repeats: int = 2) -> dict:
             "load_average_1min": _load_average(), "cnn_bfloat16": native_bfloat16()}
 
 
-def write_truth_overlay(scene: Scene, path: str | Path, scale: int = 2) -> None:
-    """PNG of ``scene.image`` (upscaled ``scale`` x) with the scored truth circles in green and the truth circles
-    above the size cut that scoring drops (``extra_truth_keep["all"]`` minus ``truth_keep``) in red."""
+def _overlay(scene: Scene, path: str | Path, scale: int, circles: list[tuple[np.ndarray, tuple[int, int, int]]]
+             ) -> None:
+    """PNG of ``scene.image`` (contrast-stretched, upscaled ``scale`` x) with each (k, 3) pixel circle set drawn in
+    its BGR colour, written atomically."""
     import cv2
     if scene.image is None:
         raise ValueError(f"scene {scene.name}: no image to draw on")
@@ -142,14 +150,38 @@ def write_truth_overlay(scene: Scene, path: str | Path, scale: int = 2) -> None:
     gray = np.clip((image - lo) / max(hi - lo, 1e-9) * 255.0, 0, 255).astype(np.uint8)
     canvas = cv2.cvtColor(cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST),
                           cv2.COLOR_GRAY2BGR)
-    large = scene.extra_truth_keep.get("all", scene.truth_keep)
-    for mask, colour in ((large & ~scene.truth_keep, (0, 0, 255)), (scene.truth_keep, (0, 200, 0))):
-        for col, row, diameter in scene.truth[mask]:
+    for circ, colour in circles:
+        for col, row, diameter in np.asarray(circ, float).reshape(-1, 3):
             centre = (int(round((col + 0.5) * scale)), int(round((row + 0.5) * scale)))
             cv2.circle(canvas, centre, int(round(0.5 * diameter * scale)), colour, 1, cv2.LINE_AA)
     with atomic_path(path) as tmp:
         if not cv2.imwrite(str(tmp), canvas):
             raise ValueError(f"{path}: cannot write the PNG")
+
+
+def write_truth_overlay(scene: Scene, path: str | Path, scale: int = 2) -> None:
+    """PNG of ``scene.image`` (upscaled ``scale`` x) with the scored truth circles in green and the truth circles
+    above the size cut that scoring drops (``extra_truth_keep["all"]`` minus ``truth_keep``) in red."""
+    large = scene.extra_truth_keep.get("all", scene.truth_keep)
+    _overlay(scene, path, scale, [(scene.truth[large & ~scene.truth_keep], (0, 0, 255)),
+                                  (scene.truth[scene.truth_keep], (0, 200, 0))])
+
+
+def write_score_overlay(scene: Scene, found: pd.DataFrame, path: str | Path, scale: int = 2) -> None:
+    """PNG of how ``found`` (detector output on ``scene``) scores under the don't-care rule: scored truth found by
+    a detection at or above the size cut in green, found only by a smaller detection in cyan (what the stricter
+    protocols count as missed), missed in red; false alarms (detections at or above the cut matching nothing) in
+    yellow."""
+    det = found[["image_col_px", "image_row_px", "image_diameter_px"]].to_numpy(float)
+    res = match_detections(det, found["confidence"].to_numpy(float), scene.truth, MatchConfig(rule="circle"))
+    big = det[:, 2] >= scene.min_det_px
+    by_big = np.zeros(len(scene.truth), bool)
+    by_big[res.det_truth_index[res.det_tp & big]] = True
+    keep = scene.truth_keep
+    _overlay(scene, path, scale, [(scene.truth[keep & ~res.truth_matched], (0, 0, 255)),
+                                  (scene.truth[keep & res.truth_matched & ~by_big], (255, 255, 0)),
+                                  (scene.truth[keep & by_big], (0, 200, 0)),
+                                  (det[big & ~res.det_tp], (0, 220, 255))])
 
 
 def target_value(report: dict, section: str, key: str) -> float | None:
@@ -210,6 +242,9 @@ def main(argv: list[str] | None = None) -> int:
                              "(default: models/crater_cnn)")
     parser.add_argument("--truth-overlay", default=None, metavar="PNG",
                         help="also write the first sim site's image with its scored (green) and dropped (red) truth")
+    parser.add_argument("--nac-overlay", default=None, metavar="PNG",
+                        help="also write the first NAC validation tile with its labels found (green), found only by "
+                             "a detection under 8 px (cyan) and missed (red), and the false alarms (yellow)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("catalog.detect.classical_image").setLevel(logging.WARNING)
@@ -238,6 +273,10 @@ def main(argv: list[str] | None = None) -> int:
         report["nac_fused"] = evaluate_section(nac_scenes(nac_dir, tiles), fused, "nac", config)
         if fused != "classical":
             report["nac_classical"] = evaluate_section(nac_scenes(nac_dir, tiles), "classical", "nac")
+        if args.nac_overlay:
+            scene = next(nac_scenes(nac_dir, tiles[:1]))
+            write_score_overlay(scene, run_detector(scene, fused, config)[0], args.nac_overlay)
+            LOG.info("wrote %s", args.nac_overlay)
     lola_dir = SHARED_DATA / "lola"
     if "lola" in wanted and lola_dir.is_dir():
         # the global-DEM settings were tuned on 0-90 E; 90-180 E is held out (per-scene scores)

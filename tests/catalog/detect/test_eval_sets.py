@@ -9,7 +9,7 @@ import pytest
 from catalog.detect.cnn.detector import native_bfloat16
 from catalog.detect.cnn.synthetic import SynthConfig, positive_craters
 from catalog.detect.eval_sets import Scene, VisibleTruth, sim_truth
-from catalog.detect.evaluate import SPEED_VARIANTS, measure_speed, write_truth_overlay
+from catalog.detect.evaluate import SPEED_VARIANTS, measure_speed, write_score_overlay, write_truth_overlay
 
 
 def _craters() -> pd.DataFrame:
@@ -43,6 +43,24 @@ def test_truth_overlay_marks_scored_and_dropped_craters(tmp_path):
     # crater 0 (scored) is drawn green, crater 2 (too shallow, dropped) red; each circle passes 10 px left of it
     assert png[100, 90, 1] > 150 > png[100, 90, 2]
     assert png[100, 130, 2] > 150 > png[100, 130, 1]
+
+
+def test_score_overlay_colours_found_small_found_missed_and_false(tmp_path):
+    """Labels at columns 40 / 100 / 160 (20 px): found by a 20 px detection (green), by a 16 px one only,
+    under the 18 px cut (cyan), not at all (red); a 20 px detection of nothing at row 160 (yellow)."""
+    truth = np.array([[40.0, 60.0, 20.0], [100.0, 60.0, 20.0], [160.0, 60.0, 20.0]])
+    scene = Scene(name="t", resolution_m=0.5, truth=truth, truth_keep=np.ones(3, bool), min_det_px=18.0,
+                  image=np.full((200, 200), 100, np.uint8))
+    found = pd.DataFrame({"image_col_px": [40.0, 100.0, 100.0], "image_row_px": [60.0, 60.0, 160.0],
+                          "image_diameter_px": [20.0, 16.0, 20.0], "confidence": [0.9, 0.8, 0.7]})
+    path = tmp_path / "scores.png"
+    write_score_overlay(scene, found, path, scale=1)
+    png = cv2.imread(str(path)).astype(int)          # BGR; each circle passes 10 px left of its centre
+    green, cyan, red, yellow = png[60, 30], png[60, 90], png[60, 150], png[160, 90]
+    assert green[1] > 150 and green[0] < 150 and green[2] < 150
+    assert cyan[0] > 150 and cyan[1] > 150 and cyan[2] < 150
+    assert red[2] > 150 and red[1] < 150
+    assert yellow[1] > 150 and yellow[2] > 150 and yellow[0] < 150
 
 
 def test_synthetic_training_labels_follow_the_chosen_rule():
