@@ -36,8 +36,8 @@ class Scene:
     metric: optional map of (k, 3) pixel circles to ground-pixel circles for matching, e.g. (k, 4) with
         3-D centres on the sphere for a global equirectangular grid.
     extra_truth_keep: further named truth subsets scored alongside ``truth_keep`` (e.g. sim "all").
-    protocols: stricter scoring protocols (``catalog.detect.scoring.PROTOCOLS``) reported beside the default,
-        for truth that is missing, not known, below the size cut (the NAC labels).
+    protocols: stricter scoring protocols (``catalog.detect.scoring.PROTOCOLS``) reported beside the default, for
+        scenes whose truth below the size cut is missing rather than known (the NAC labels).
     """
 
     name: str
