@@ -67,7 +67,7 @@ class Pointwise(nn.Module):
         product that subtracts it inside the float32 accumulator (oneDNN adds the bias term before rounding)."""
         high = torch.mm(rows, self.weight_high)
         error = torch.addmm(high, rows, self.weight_high, beta=-1.0)
-        return high.float() + error.float() + torch.mm(rows, self.weight_low).float() + self.bias
+        return high.float().add_(error).add_(torch.mm(rows, self.weight_low)).add_(self.bias)  # in float32
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(N, C_in, H, W) -> (N, C_out, H, W), computed on the NHWC view (a copy only if ``x`` is not NHWC)."""
@@ -87,8 +87,8 @@ def add_upsampled_(fine: torch.Tensor, coarse: torch.Tensor) -> torch.Tensor:
     h, w = coarse.shape[-2:]
     if (h2, w2) != (2 * h, 2 * w):
         raise ValueError(f"add_upsampled_: fine map {h2}x{w2} is not twice the coarse {h}x{w}")
-    nhwc = fine.permute(0, 2, 3, 1).view(n, h, 2, w, 2, c)
-    nhwc.add_(coarse.permute(0, 2, 3, 1)[:, :, None, :, None, :])
+    wide = coarse.permute(0, 2, 3, 1).repeat_interleave(2, dim=2)  # (N, h, 2w, C): each column twice
+    fine.permute(0, 2, 3, 1).view(n, h, 2, w2, c).add_(wide[:, :, None])  # both rows of each pair
     return fine
 
 
