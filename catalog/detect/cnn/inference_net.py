@@ -5,8 +5,9 @@ Built once from the trained network by ``InferenceNet(net)`` (``net`` is not mod
 - the 1x1 lateral convolutions and the two 1x1 heads (merged into one 4-channel product) run as one matrix
   product over the channel axis of the channels_last tensor (PyTorch sends single-thread 1x1 convolutions to a
   slow im2col path with an extra bias copy);
-- the decoder's "nearest 2x upsample, then add" is one broadcast in-place add into the lateral output, so the
-  upsampled map is never materialised;
+- the decoder's "nearest 2x upsample, then add" is an in-place add into the lateral output of the coarse map
+  with its columns doubled, broadcast over each pair of rows (whole rows are the inner loop: broadcasting single
+  pixels over both axes took 3-7x longer on the Zen 5 in bfloat16, a third of the network's time);
 - under bfloat16 autocast the heads are computed with float32 accuracy from the bfloat16 features
   (``Pointwise(compensated=True)``): a plain bfloat16 product rounds the heatmap logits by up to ~0.03, which the
   confidence calibration amplifies (NAC validation fused F1 0.797 against 0.800 in float32), while converting the
