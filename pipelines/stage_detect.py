@@ -179,6 +179,24 @@ def detect_raster(job: DetectJob, client=None) -> pd.DataFrame:
     return detections.sort_values(["raster_tile", "y_m", "x_m"], kind="stable").reset_index(drop=True)
 
 
+#: malloc settings of local Dask workers. Dask's default (``MALLOC_TRIM_THRESHOLD_=65536``, meant to hand freed memory
+#: back to the OS) also pins glibc's mmap threshold at 128 KiB, so every array the detectors allocate is a fresh
+#: mmap whose pages the kernel zeroes again (a 640 px tile: 520k page faults, 0.85 s user + 1.13 s system time in a
+#: worker, against 0.80 + 0.02 s in-process). These keep blocks up to 32 MiB on the heap and trim above 256 MiB.
+WORKER_MALLOC_ENV = {"MALLOC_MMAP_THRESHOLD_": 1 << 25, "MALLOC_TRIM_THRESHOLD_": 1 << 28}
+
+
+def local_cluster(n_workers: int, threads_per_worker: int = 1):
+    """A ``distributed.LocalCluster`` of ``n_workers`` processes started with :data:`WORKER_MALLOC_ENV`
+    (and Dask's other worker settings, e.g. one OpenMP thread); no dashboard."""
+    import dask
+    from distributed import LocalCluster
+
+    environ = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), **WORKER_MALLOC_ENV}
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+        return LocalCluster(n_workers=n_workers, threads_per_worker=threads_per_worker, dashboard_address=":0")
+
+
 class LazyCluster:
     """A dask.distributed client created on first use (so up-to-date builds start no cluster).
 
@@ -197,7 +215,7 @@ class LazyCluster:
     def client(self):
         """The Dask client, starting a local cluster (or connecting to the configured scheduler) on first use."""
         if self._client is None:
-            from distributed import Client, LocalCluster
+            from distributed import Client
 
             address = self.config.scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS")
             if address:
@@ -208,8 +226,7 @@ class LazyCluster:
             else:
                 n = self.config.n_workers or os.cpu_count() or 1
                 log.info("starting a local Dask cluster of %d workers", n)
-                self._cluster = LocalCluster(n_workers=n, threads_per_worker=self.config.threads_per_worker,
-                                             dashboard_address=":0")
+                self._cluster = local_cluster(n, self.config.threads_per_worker)
                 self._client = Client(self._cluster)
         return self._client
 

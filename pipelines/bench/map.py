@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from distributed import Client, LocalCluster
+from distributed import Client
 
 from catalog.atomic import write_text_atomic
 from catalog.crs import site_crs
@@ -28,7 +28,7 @@ from catalog.db import write_catalog
 from onboard.tiles import read_craters
 from pipelines.map import build_site_catalog, build_stages, site_build_dir
 from pipelines.stage_config import load_map_config
-from pipelines.stage_detect import DEFAULT_DETECTOR, LazyCluster
+from pipelines.stage_detect import DEFAULT_DETECTOR, LazyCluster, local_cluster
 from pipelines.stages import run_stages
 
 log = logging.getLogger("pipelines.bench.map")
@@ -77,7 +77,7 @@ def time_build(toml: Path, build_root: Path, n_workers: int) -> tuple[float, int
     config = load_map_config(toml)
     site_stage = build_stages(config, LazyCluster(config.dask))[0]
     run_stages([site_stage], site_build_dir(config.site.name, build_root))  # untimed: inputs only
-    with LocalCluster(n_workers=n_workers, threads_per_worker=1, dashboard_address=":0") as cluster, \
+    with local_cluster(n_workers) as cluster, \
             Client(cluster) as client:
         client.run(importlib.import_module, DEFAULT_DETECTOR.partition(":")[0])  # a running cluster has it loaded
         t0 = time.perf_counter()

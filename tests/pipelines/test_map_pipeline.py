@@ -13,6 +13,7 @@ from fixtures.fake_site import ORTHO_BOX, disc_detector, fake_ortho_builder, mak
 from catalog.db import read_catalog, validate_catalog
 from pipelines.map import build_site_catalog, main
 from pipelines.stage_config import load_map_config
+from pipelines.stage_detect import WORKER_MALLOC_ENV, local_cluster
 from pipelines.stages import StageError
 
 
@@ -117,3 +118,16 @@ def test_bad_config_is_a_one_line_error(tmp_path, capsys):
     assert main(["--site", str(bad)]) == 2
     assert "unknown keys ['fuse_distance']" in capsys.readouterr().err
     assert main(["--site", "no_such_site"]) == 2
+
+
+def _worker_malloc_environment() -> dict[str, str]:
+    import os
+    return {k: os.environ.get(k, "") for k in WORKER_MALLOC_ENV}
+
+
+def test_local_cluster_workers_keep_large_blocks_on_the_heap():
+    """Dask's default worker environment pins glibc's mmap threshold at 128 KiB (every detector array a fresh,
+    re-zeroed mmap); the local cluster the pipeline starts overrides it in the worker processes."""
+    with local_cluster(1) as cluster, Client(cluster) as c:
+        (environ,) = c.run(_worker_malloc_environment).values()
+    assert environ == {k: str(v) for k, v in WORKER_MALLOC_ENV.items()}
