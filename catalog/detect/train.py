@@ -2,7 +2,8 @@
 
 Trains :class:`~catalog.detect.cnn.model.CraterNet` on patches of synthetic renderings (``sim``) and of
 the real NAC training tiles (minus the fixed validation tiles), mixed, then fine-tuned on the real tiles
-only (synthetic-to-real adaptation). Then fits the confidence calibration on the validation tiles and
+only (synthetic-to-real adaptation), refits the size output at the native scale (``cnn.native_size``), then
+fits the confidence calibration on the validation tiles and
 writes ``crater_cnn.pt`` (state dict) and ``config.json`` (architecture, inference settings,
 calibration, training provenance and validation scores) into ``--out``; the saved weights are the moving
 average of the last ~1000 steps' weights (``TrainConfig.ema_decay``). A fixed step count, seed and thread count
@@ -32,6 +33,7 @@ from catalog.detect.cnn.detector import CnnDetector, InferenceConfig, bundle_con
 from catalog.detect.cnn.loss import crater_loss
 from catalog.detect.cnn.model import CraterNet, ModelConfig
 from catalog.detect.cnn.nac import DEFAULT_NAC_DIR, VALIDATION_TILES, load_nac_sources, nac_tile_names
+from catalog.detect.cnn.native_size import NativeSizeConfig, fit_native_size
 from catalog.detect.cnn.sampler import PatchSampler, SamplerConfig
 from catalog.detect.cnn.sources import Source
 from catalog.detect.cnn.synthetic import DEFAULT_CACHE, LABEL_RULES, SynthConfig, load_synthetic
@@ -69,6 +71,11 @@ class TrainConfig:
         fine-tuned towards the mixed-training weights of the same basin: sim tuning F1 +1.5-2 points at NAC
         F1 -0.1 to +0.2 (round 9, docs/benchmarks/detect_cnn.md; 0.9995 gained more on sim but cost NAC up to
         3 points with 6000 steps). Not applied to the distillation stage.
+    native_size: the last stage, after training (and distillation): the log-diameter output refitted at the
+        sources' native scale (``cnn.native_size``; steps 0 = skip). Round 12: NAC validation median detected /
+        labelled diameter at 8-12 px 0.89-0.91 -> 0.93-0.98; fused NAC F1 0.796 -> 0.795 under the evaluation's
+        rule, 0.673 -> 0.730 with detections under 8 px dropped before matching, 0.733 -> 0.743 with every
+        detection scored; held-out sim F1 0.810 -> 0.802.
     """
 
     steps: int = 8000
@@ -84,6 +91,7 @@ class TrainConfig:
     distill_symmetries: int = 8
     distill_nac_fraction: float = 1.0
     ema_decay: float = 0.999
+    native_size: NativeSizeConfig = NativeSizeConfig()
 
 
 def _optimise(net: CraterNet, sampler: PatchSampler, config: TrainConfig, steps: int, lr: float,
@@ -197,8 +205,11 @@ def main(argv: list[str] | None = None) -> int:
                              "last step's weights)")
     parser.add_argument("--distill-steps", type=int, default=TrainConfig.distill_steps,
                         help="steps of the self-distillation stage after the training steps (see TrainConfig)")
+    parser.add_argument("--native-size-steps", type=int, default=NativeSizeConfig.steps,
+                        help="steps of the last stage, the native-scale size fit (cnn.native_size; 0 = skip)")
     parser.add_argument("--init", type=Path, default=None,
-                        help="experiments: skip the training steps and distil from these weights (a crater_cnn.pt)")
+                        help="experiments: skip the training steps and run the later stages (distillation, native-"
+                             "scale size fit) from these weights (a crater_cnn.pt)")
     parser.add_argument("--tta-symmetries", type=int, default=InferenceConfig.tta_symmetries,
                         help="test-time symmetries on level 0 stored in config.json and calibrated for")
     parser.add_argument("--tta-coarse-symmetries", type=int, default=InferenceConfig.tta_coarse_symmetries,
@@ -215,11 +226,11 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--{name}: must be >= 1, got {getattr(args, name)}")
     if not 0.0 <= args.ema_decay < 1.0:
         parser.error(f"--ema-decay: must be in [0, 1), got {args.ema_decay}")
-    for name in ("sim_images", "distill_steps"):
+    for name in ("sim_images", "distill_steps", "native_size_steps"):
         if getattr(args, name) < 0:
             parser.error(f"--{name.replace('_', '-')}: must be >= 0, got {getattr(args, name)}")
-    if args.init is not None and args.distill_steps == 0:
-        parser.error("--init: needs --distill-steps > 0")
+    if args.init is not None and args.distill_steps == 0 and args.native_size_steps == 0:
+        parser.error("--init: needs --distill-steps or --native-size-steps > 0")
     try:
         inference = InferenceConfig(tta_symmetries=args.tta_symmetries,
                                     tta_coarse_symmetries=args.tta_coarse_symmetries)
@@ -238,7 +249,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     config = TrainConfig(steps=200 if args.quick else args.steps, seed=args.seed, bfloat16=args.bfloat16,
                          ema_decay=args.ema_decay,
-                         distill_steps=min(args.distill_steps, 100) if args.quick else args.distill_steps)
+                         distill_steps=min(args.distill_steps, 100) if args.quick else args.distill_steps,
+                         native_size=replace(NativeSizeConfig(), steps=min(args.native_size_steps, 50) if args.quick
+                                             else args.native_size_steps))
     model_config, sampler_config, synth = ModelConfig(), SamplerConfig(), SynthConfig(label_rule=args.sim_labels)
     sim_seeds = range(min(args.sim_images, 4) if args.quick else args.sim_images)
     sim_sources = load_synthetic(sim_seeds, args.cache, synth)
@@ -256,6 +269,10 @@ def main(argv: list[str] | None = None) -> int:
         distill_sampler = PatchSampler(train_sources + sim_sources, model_config, sampler_config, seed=config.seed + 1)
         net, distill_log = distill_network(net, distill_sampler, config, args.minutes)
         train_log = {**train_log, "distillation": distill_log}
+    if config.native_size.steps:
+        train_log = {**train_log, "native_size": fit_native_size(net, train_sources + sim_sources, config.native_size,
+                                                                 sampler_config, seed=config.seed + 2)}
+        log.info("native-scale size fit: %d steps", config.native_size.steps)
 
     args.out.mkdir(parents=True, exist_ok=True)
     weights, config_path = args.out / WEIGHTS_NAME, args.out / "config.json"
