@@ -7,7 +7,8 @@ spreads. Level 0 of the pyramid sees only the latter, and the trained network re
 NAC tiles (median detected / labelled diameter 0.89-0.91 at 8-12 px, training and validation tiles alike; a
 longer fine-tune does not change it, since the training distribution is what it fits). This stage refits only the
 log-diameter row of the 1x1 regression head on patches at scale 1 (real and synthetic, as in training), everything
-else frozen: detections and confidences are untouched, only the reported diameters move.
+else frozen: the heatmap is untouched, the diameters move (and with them the confidences, through the size term of
+the calibration that training refits afterwards).
 """
 from __future__ import annotations
 
