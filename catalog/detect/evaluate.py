@@ -11,7 +11,7 @@ import json
 import logging
 import sys
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
@@ -53,12 +53,11 @@ def run_detector(scene: Scene, method: str, config: DetectConfig = DetectConfig(
     return found, time.perf_counter() - start
 
 
-def run_scene(scene: Scene, method: str, config: DetectConfig = DetectConfig()
-              ) -> tuple[ScoredSet, dict[str, ScoredSet], dict[str, ScoredSet], float]:
-    """Detect on one scene (with ``config``) and score it against ``truth_keep``, each ``extra_truth_keep``
-    subset and under each of the scene's stricter ``protocols``; returns those scored sets (the last two keyed by
-    subset / protocol name) and the detection wall time (s)."""
-    found, elapsed = run_detector(scene, method, config)
+def score_detections(scene: Scene, found: pd.DataFrame
+                     ) -> tuple[ScoredSet, dict[str, ScoredSet], dict[str, ScoredSet]]:
+    """Score one scene's detector table ``found`` against ``truth_keep``, each ``extra_truth_keep`` subset and under
+    each of the scene's stricter ``protocols``; returns those scored sets (the last two keyed by subset / protocol
+    name)."""
     det = found[["image_col_px", "image_row_px", "image_diameter_px"]].to_numpy(float)
     det_keep = det[:, 2] >= scene.min_det_px
     if scene.det_region is not None:
@@ -73,16 +72,21 @@ def run_scene(scene: Scene, method: str, config: DetectConfig = DetectConfig()
         return score_scene(det, confidence, truth, keep, det_keep, det_depth=depth_px,
                            truth_depth=scene.truth_depth_px, protocol=protocol)
     return (score(scene.truth_keep), {k: score(keep) for k, keep in scene.extra_truth_keep.items()},
-            {p: score(scene.truth_keep, p) for p in scene.protocols}, elapsed)
+            {p: score(scene.truth_keep, p) for p in scene.protocols})
 
 
-def evaluate_section(scenes: Iterable[Scene], method: str, name: str, config: DetectConfig = DetectConfig()) -> dict:
+def evaluate_section(scenes: Iterable[Scene], method: str, name: str, config: DetectConfig = DetectConfig(),
+                     on_detected: Callable[[Scene, pd.DataFrame], None] | None = None) -> dict:
     """Score ``method`` (with ``config``) on every scene; the summary adds per-scene F1, timings, under
     ``truth_sets`` the summary against each of the scenes' ``extra_truth_keep`` subsets and under ``protocols``
-    the summary under each of their stricter scoring protocols."""
+    the summary under each of their stricter scoring protocols. ``on_detected(scene, found)`` is called with each
+    scene's detector table (e.g. to draw it)."""
     scored, per_scene, extra, strict = [], [], {}, {}
     for scene in scenes:
-        s, others, protocols, elapsed = run_scene(scene, method, config)
+        found, elapsed = run_detector(scene, method, config)
+        if on_detected is not None:
+            on_detected(scene, found)
+        s, others, protocols = score_detections(scene, found)
         one = summarize([s])
         per_scene.append({"scene": scene.name, "f1": one["f1"], "precision": one["precision"],
                           "recall": one["recall"], "seconds": round(elapsed, 2), **scene.info})
@@ -270,13 +274,13 @@ def main(argv: list[str] | None = None) -> int:
     if "nac" in wanted and nac_dir.is_dir():
         tiles = nac_val_tiles(REPO_ROOT)
         report["nac_tiles"] = tiles
-        report["nac_fused"] = evaluate_section(nac_scenes(nac_dir, tiles), fused, "nac", config)
+        def draw_first(scene: Scene, found: pd.DataFrame) -> None:
+            if args.nac_overlay and scene.name == tiles[0]:
+                write_score_overlay(scene, found, args.nac_overlay)
+                LOG.info("wrote %s", args.nac_overlay)
+        report["nac_fused"] = evaluate_section(nac_scenes(nac_dir, tiles), fused, "nac", config, draw_first)
         if fused != "classical":
             report["nac_classical"] = evaluate_section(nac_scenes(nac_dir, tiles), "classical", "nac")
-        if args.nac_overlay:
-            scene = next(nac_scenes(nac_dir, tiles[:1]))
-            write_score_overlay(scene, run_detector(scene, fused, config)[0], args.nac_overlay)
-            LOG.info("wrote %s", args.nac_overlay)
     lola_dir = SHARED_DATA / "lola"
     if "lola" in wanted and lola_dir.is_dir():
         # the global-DEM settings were tuned on 0-90 E; 90-180 E is held out (per-scene scores)
