@@ -4,7 +4,7 @@ VENV    := .venv
 PY      := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 SITE    ?= demo
-# torch threads of `make train` (the committed CNN weights were trained with 1; see models/crater_cnn/MODEL_CARD.md)
+# torch threads of `make train` (2, as the committed CNN weights were trained; another count changes the weights slightly)
 TRAIN_THREADS ?= 2
 export PYTHONHASHSEED := 0
 

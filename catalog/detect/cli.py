@@ -9,7 +9,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from catalog.atomic import atomic_path
-from catalog.detect.pipeline import METHODS, detect_craters
+from catalog.detect.label_styles import LABEL_STYLES
+from catalog.detect.pipeline import METHODS, DetectConfig, detect_craters
 from catalog.detect.raster_io import Raster, read_raster, resample_to
 
 LOG = logging.getLogger(__name__)
@@ -28,6 +29,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--sun-incidence", type=float, metavar="DEG",
                    help="sun incidence from the zenith, degrees (default: tags or estimated)")
     p.add_argument("--method", choices=METHODS, default="fused", help="detectors to run (default: fused)")
+    p.add_argument("--label-style", choices=LABEL_STYLES, default=LABEL_STYLES[0],
+                   help="which craters the CNN reports: 'nac' (default) those human NAC labellers count, 'visible' "
+                        "also the faint ones with apparent depth/D >= 0.05 (the synthetic sites' truth rule)")
     p.add_argument("--out", required=True, metavar="OUT.parquet", help="output Parquet table")
     p.set_defaults(func=run)
 
@@ -62,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
         table = detect_craters(
             image=image.data if image is not None else None, dem=dem.data if dem is not None else None,
             resolution_m=args.resolution, sun_azimuth_deg=azimuth, sun_incidence_deg=incidence, method=args.method,
-            transform=reference.transform, crs=reference.crs)
+            transform=reference.transform, crs=reference.crs, config=DetectConfig(cnn_label_style=args.label_style))
     except ValueError as exc:       # the detector names the array ("image: ..."); the user needs the file too
         raise ValueError(f"{', '.join(str(p) for p in (args.image, args.dem) if p)}: {exc}") from exc
     with atomic_path(args.out) as tmp:

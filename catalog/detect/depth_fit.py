@@ -311,13 +311,14 @@ def estimate_psf_sigma(height: np.ndarray, circles: np.ndarray, config: DepthFit
 
 
 def fit_depths(height: np.ndarray, circles: np.ndarray, config: DepthFitConfig = DepthFitConfig(),
-               x_scale: np.ndarray | None = None) -> DepthFit:
+               x_scale: np.ndarray | None = None, psf_circles: np.ndarray | None = None) -> DepthFit:
     """Model-based depths of craters ``circles`` (k, 3: col, row, diameter; raster pixels) on a DTM ``height``.
 
     ``height``: float raster (NaN = no data), heights in any unit (results in the same unit). ``x_scale``: pixel
     width / height per row for anisotropic (equirectangular) grids. A crater is fitted when its whole sample grid
     is valid and it spans ``config.min_diameter_px``; ``ok`` marks fits with a positive depth and a sigma within
-    ``config.max_sigma_fraction`` of it.
+    ``config.max_sigma_fraction`` of it. ``psf_circles``: the craters the PSF is estimated from when the config gives
+    none (None = ``circles``).
     """
     circles = np.asarray(circles, float).reshape(-1, 3)
     if np.ndim(height) != 2:
@@ -325,7 +326,8 @@ def fit_depths(height: np.ndarray, circles: np.ndarray, config: DepthFitConfig =
     height = np.asarray(height, np.float32)
     psf = config.psf_sigma_px
     if psf is None:
-        estimated = estimate_psf_sigma(height, circles, config, x_scale) if len(circles) else None
+        reference = circles if psf_circles is None else np.asarray(psf_circles, float).reshape(-1, 3)
+        estimated = estimate_psf_sigma(height, reference, config, x_scale) if len(reference) else None
         psf = config.psf_default_px if estimated is None else estimated
         LOG.info("DTM PSF sigma %.2f px (%s)", psf, "estimated from the craters" if estimated is not None
                  else "default: too few craters to estimate it")

@@ -2,7 +2,9 @@
 
 Sections: held-out sim sites (image only, and image + DTM), the NAC validation tiles, LOLA LDEM_4
 vs Head et al. 2010, the independent metre-scale DEM generator, and end-to-end speed. Matching
-rule and "don't care" handling: ``catalog.detect.matching`` and ``catalog.detect.scoring``.
+rule and "don't care" handling: ``catalog.detect.matching`` and ``catalog.detect.scoring``. Each image section
+runs the CNN in the label style of its truth (``catalog.detect.label_styles``): "nac" on the NAC tiles, "visible"
+on the sim sites when the weights have it.
 """
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ import logging
 import sys
 import time
 from collections.abc import Callable, Iterable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +45,17 @@ TARGETS = [
     ("sim_fused_image_dtm", "depth_error_rel_median_abs", "<=", 0.15),
     ("speed", "mpx_per_s", ">=", 2.0),
 ]
+
+
+def sim_label_style(weights: Path | None) -> str:
+    """The CNN label style the sim sections use: "visible" (the sim truth's convention) when ``weights`` have it,
+    else "nac" (logged)."""
+    try:
+        load_cnn(weights, None, "visible")
+    except ValueError as exc:
+        LOG.warning("sim sections score the 'nac' label style: %s", exc)
+        return "nac"
+    return "visible"
 
 
 def run_detector(scene: Scene, method: str, config: DetectConfig = DetectConfig()) -> tuple[pd.DataFrame, float]:
@@ -99,6 +113,7 @@ def evaluate_section(scenes: Iterable[Scene], method: str, name: str, config: De
             strict.setdefault(key, []).append(other)
     summary = summarize(scored)
     summary["method"] = method
+    summary["label_style"] = config.cnn_label_style if method != "classical" else None
     summary["scenes"] = per_scene
     summary["median_scene_f1"] = float(np.median([p["f1"] for p in per_scene])) if per_scene else None
     if extra:
@@ -211,7 +226,8 @@ def _load_average() -> float | None:
 
 
 def _format_section(name: str, s: dict) -> str:
-    lines = [f"== {name} ({s['method']}, {s['n_scenes']} scenes) ==",
+    style = f", {s['label_style']} style" if s.get("label_style") else ""
+    lines = [f"== {name} ({s['method']}{style}, {s['n_scenes']} scenes) ==",
              f"P {s['precision']:.3f}  R {s['recall']:.3f}  F1 {s['f1']:.3f}  | box-IoU rule: "
              + (f"P {s['box_precision']:.3f} R {s['box_recall']:.3f} F1 {s['box_f1']:.3f}"
                 if s.get("box_f1") is not None else "n/a"),
@@ -266,10 +282,12 @@ def main(argv: list[str] | None = None) -> int:
         LOG.info("wrote %s", args.truth_overlay)
     if "sim" in wanted:
         report["sim_seeds"] = [args.sim_seed0, args.sim_seed0 + n_sim - 1]
+        report["sim_label_style"] = sim_label_style(args.weights) if fused != "classical" else None
+        sim_config = replace(config, cnn_label_style=report["sim_label_style"] or "nac")
         report["sim_fused_image"] = evaluate_section(sim_scenes(n_sim, seed0=args.sim_seed0), fused, "sim",
-                                                     config)
+                                                     sim_config)
         report["sim_fused_image_dtm"] = evaluate_section(sim_scenes(n_sim, with_dtm=True, seed0=args.sim_seed0),
-                                                         fused, "sim+dtm", config)
+                                                         fused, "sim+dtm", sim_config)
     nac_dir = SHARED_DATA / "lro_nac_ce4" / "train"
     if "nac" in wanted and nac_dir.is_dir():
         tiles = nac_val_tiles(REPO_ROOT)
@@ -294,7 +312,7 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(section, dict) and "by_diameter_px" in section:
             print(_format_section(name, section))
             for key, other in section.get("truth_sets", {}).items():
-                print(_format_section(f"{name} [{key} truth]", {**other, "method": section["method"]}))
+                print(_format_section(f"{name} [{key} truth]", {**other, "method": section["method"], "label_style": section.get("label_style")}))
             for key, other in section.get("protocols", {}).items():
                 print(f"   {name} scored {key}: P {other['precision']:.3f}  R {other['recall']:.3f}  "
                       f"F1 {other['f1']:.3f}  (detections {other['n_det']}, matched {other['n_tp']})")

@@ -100,6 +100,12 @@ class MeasureConfig:
     shadow_length: measurement of shadow lengths in the image for craters no shadow detector measured.
     depth_prior: empirical d/D prior that DTM depths are shrunk towards (None = none; see :func:`shrink_to_prior`).
     no_shadow_bound: how a missing dark run bounds a DTM depth (None = not used; see :class:`ShadowBoundConfig`).
+    site_statistics_min_confidence: the site statistics that DTM depths rest on (the DTM's PSF estimate and the
+        centre of the d/D prior) come from the craters detected with at least this confidence (0.7; None = from
+        every crater); every crater is still measured. Low-confidence detections are mostly small, faint craters
+        whose profiles pull the PSF estimate and the prior's d/D down (the detection set's composition then moves
+        every depth): sim tuning sites 10-15, median DTM depth error 13.5 -> 13.4 % (CNN style "nac") and
+        14.4 -> 13.7 % (style "visible") against every crater; 0.5 gave 13.5 / 14.1 %.
     """
 
     rim: RimConfig = field(default_factory=lambda: RimConfig(iterations=1, r_inner=0.75, r_outer=1.3))
@@ -114,6 +120,7 @@ class MeasureConfig:
     shadow_length: ShadowLengthConfig = field(default_factory=ShadowLengthConfig)
     depth_prior: DepthPriorConfig | None = field(default_factory=DepthPriorConfig)
     no_shadow_bound: ShadowBoundConfig | None = field(default_factory=ShadowBoundConfig)
+    site_statistics_min_confidence: float | None = 0.7
 
 
 #: values of :attr:`Depths.source`
@@ -154,7 +161,7 @@ def rim_to_floor_depths(height_px: np.ndarray | list[np.ndarray], circles: np.nd
 
 
 def dtm_depths(height_px: np.ndarray | list[np.ndarray], circles: np.ndarray, config: MeasureConfig = MeasureConfig(),
-               x_scale: np.ndarray | None = None) -> Depths:
+               x_scale: np.ndarray | None = None, reference: np.ndarray | None = None) -> Depths:
     """Crest-to-floor depths of craters ``circles`` (k, 3: col, row, diameter; pixels) on a DTM in pixel units,
     corrected for the DTM's resolution.
 
@@ -163,13 +170,15 @@ def dtm_depths(height_px: np.ndarray | list[np.ndarray], circles: np.ndarray, co
     profile fit of :func:`depth_fit.fit_depths`; either falls back to the other where it fails. With
     ``config.depth_prior`` the readings of unresolved craters are then shrunk towards the site's typical d/D
     (:func:`shrink_to_prior`; on the native-resolution eval DEMs, where every crater is resolved, shrinking the
-    resolved readings too raised the median error from 0.042 to 0.043).
+    resolved readings too raised the median error from 0.042 to 0.043). ``reference``: (k,) bool, the craters the
+    site statistics (PSF estimate, prior centre) come from (None = all).
     """
     circles = np.asarray(circles, float).reshape(-1, 3)
     if circles.shape[0] == 0:
         return Depths(np.zeros(0), np.zeros(0), np.zeros(0, object))
     base = height_px[0] if isinstance(height_px, list) else height_px
-    model = fit_depths(base, circles, config.depth_fit, x_scale=x_scale)
+    model = fit_depths(base, circles, config.depth_fit, x_scale=x_scale,
+                       psf_circles=None if reference is None else circles[reference])
     rim = rim_to_floor_depths(height_px, circles, config, x_scale=x_scale)
     resolved = model.psf_sigma_px <= config.resolved_psf_fraction * circles[:, 2] / 2.0
     use_model = model.ok & ~(resolved & np.isfinite(rim.depth_px))
@@ -185,7 +194,7 @@ def dtm_depths(height_px: np.ndarray | list[np.ndarray], circles: np.ndarray, co
     measured = Depths(depth_px=depth, sigma_px=sigma, source=source)
     if config.depth_prior is None:
         return measured
-    shrunk = shrink_to_prior(measured, circles[:, 2], config.depth_prior)
+    shrunk = shrink_to_prior(measured, circles[:, 2], config.depth_prior, reference)
     direct = resolved & ~use_model  # resolved rim-to-floor readings are not limited by the DTM: kept as read
     return Depths(depth_px=np.where(direct, depth, shrunk.depth_px), sigma_px=np.where(direct, sigma, shrunk.sigma_px),
                   source=source)
@@ -203,17 +212,19 @@ def prior_log_ratio(depths: Depths, diameter_px: np.ndarray, config: DepthPriorC
     return float(np.median(np.log(d[usable] / diameter[usable])))
 
 
-def shrink_to_prior(depths: Depths, diameter_px: np.ndarray, config: DepthPriorConfig = DepthPriorConfig()
-                    ) -> Depths:
+def shrink_to_prior(depths: Depths, diameter_px: np.ndarray, config: DepthPriorConfig = DepthPriorConfig(),
+                    reference: np.ndarray | None = None) -> Depths:
     """Posterior depths (pixel units) of craters of diameters ``diameter_px`` given their readings ``depths`` and a
     log-normal prior on d/D centred by :func:`prior_log_ratio` with spread ``config.log_sigma``.
 
     In log space: ``ln(d / D) = (mu / t^2 + ln(d_m / D) / r^2) / (1 / t^2 + 1 / r^2)`` with ``r = sigma / d_m``
     the reading's relative sigma, ``t = config.log_sigma``; the sigma becomes ``d / sqrt(1 / t^2 + 1 / r^2)``.
     Precise readings (resolved craters) barely move, noisy ones move most of the way to the site's typical d/D.
-    Without a prior (too few readings) the depths are returned unchanged.
+    Without a prior (too few readings) the depths are returned unchanged. ``reference``: (k,) bool, the readings the
+    prior is centred on (None = all).
     """
-    mu = prior_log_ratio(depths, diameter_px, config)
+    sel = slice(None) if reference is None else np.asarray(reference, bool)
+    mu = prior_log_ratio(Depths(depths.depth_px[sel], depths.sigma_px[sel]), np.asarray(diameter_px, float)[sel], config)
     if mu is None:
         return depths
     d, diameter = depths.depth_px, np.asarray(diameter_px, float)

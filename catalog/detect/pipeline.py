@@ -47,6 +47,9 @@ class DetectConfig:
         the scale space scored by a small learned polar-profile network (see ``catalog.detect.global_dem``;
         trained on LDEM_4 0-90 E vs Head 2010, 90-180 E held out).
     cnn_weights: CNN weights file; None = ``catalog.detect.cnn.DEFAULT_WEIGHTS``.
+    cnn_label_style: which craters the CNN reports (``catalog.detect.cnn.model.LABEL_STYLES``): "nac" (default)
+        those the human NAC labellers count, "visible" also the faint ones that the synthetic sites' visible-truth
+        rule counts (apparent depth / D >= 0.05); the weights must have that style.
     cnn_flip_tta: accuracy-vs-speed switch of the CNN: test-time augmentation over symmetries of the image
         (flips and transposes, ``InferenceConfig.tta_*`` of the weights) (True; on the NAC validation tiles fused
         F1 0.800 against 0.771 without, for ~6x the CNN time, see docs/benchmarks/detect_cnn.md).
@@ -82,6 +85,7 @@ class DetectConfig:
     fusion: FusionConfig = field(default_factory=FusionConfig)
     measure: MeasureConfig = field(default_factory=MeasureConfig)
     cnn_weights: Path | None = None
+    cnn_label_style: str = "nac"
     cnn_flip_tta: bool = True
     cnn_threads: int = 1
     workers: int = 2
@@ -96,11 +100,12 @@ class DetectConfig:
     image_rim_needs_sun: bool = True
 
 
-@functools.lru_cache(maxsize=2)
-def load_cnn(weights: Path | None = None, threads: int | None = None) -> tuple[object | None, str]:
-    """``(CnnDetector, "")`` for ``weights`` (None = the default weights) using ``threads`` torch threads (None:
-    torch's default), or ``(None, reason)`` when the CNN module or its weights are missing. Cached, so a
-    missing CNN is looked for (and logged) once."""
+@functools.lru_cache(maxsize=4)
+def load_cnn(weights: Path | None = None, threads: int | None = None,
+             label_style: str = "nac") -> tuple[object | None, str]:
+    """``(CnnDetector, "")`` for ``weights`` (None = the default weights) in ``label_style`` using ``threads``
+    torch threads (None: torch's default), or ``(None, reason)`` when the CNN module or its weights are missing.
+    Cached, so a missing CNN is looked for (and logged) once. ValueError when the weights lack ``label_style``."""
     try:
         from catalog.detect.cnn import DEFAULT_WEIGHTS, CnnDetector  # torch is heavy: import on first use
     except ImportError as exc:
@@ -108,7 +113,7 @@ def load_cnn(weights: Path | None = None, threads: int | None = None) -> tuple[o
     else:
         path = Path(weights) if weights is not None else DEFAULT_WEIGHTS
         if path.is_file():
-            return CnnDetector(path, threads=threads), ""
+            return CnnDetector(path, threads=threads, label_style=label_style), ""
         reason = f"{path}: CNN weights not found (run `make train`)"
     LOG.warning("CNN detector unavailable: %s; method 'fused' uses the classical detectors only", reason)
     return None, reason
@@ -118,7 +123,7 @@ def _run_cnn(image: np.ndarray, resolution_m: float, config: DetectConfig, requi
              executor: Executor | None = None) -> pd.DataFrame | None:
     """CNN detections, its network passes run on ``executor`` (None: here), or None when the CNN is unavailable
     and not ``required`` (ValueError when it is)."""
-    detector, reason = load_cnn(config.cnn_weights, config.cnn_threads)
+    detector, reason = load_cnn(config.cnn_weights, config.cnn_threads, config.cnn_label_style)
     if detector is None:
         if required:
             raise ValueError(f"method: 'cnn' is unavailable ({reason})")
@@ -194,7 +199,9 @@ def _measure_depths(fused: pd.DataFrame, dem: np.ndarray | None, image: np.ndarr
         height, x_scale = _dem_height_px(dem, grid)
         filled = np.where(np.isfinite(height), height, np.nanmedian(height)).astype(np.float32)
         circles = fused[["image_col_px", "image_row_px", "image_diameter_px"]].to_numpy(float)
-        measured = dtm_depths(pyramid(filled, 12), circles, config.measure, x_scale=x_scale)
+        cut = config.measure.site_statistics_min_confidence
+        reference = None if cut is None else fused["confidence"].to_numpy(float) >= cut
+        measured = dtm_depths(pyramid(filled, 12), circles, config.measure, x_scale=x_scale, reference=reference)
     if incidence is not None and len(fused):
         from_shadow = shadow_depths(fused["image_diameter_px"].to_numpy(float),
                                     _shadow_lengths(fused, image, azimuth, config), incidence, incidence_known,

@@ -2,8 +2,9 @@
 
 Trains :class:`~catalog.detect.cnn.model.CraterNet` on patches of synthetic renderings (``sim``) and of
 the real NAC training tiles (minus the fixed validation tiles), mixed, then fine-tuned on the real tiles
-only (synthetic-to-real adaptation), refits the size output at the native scale (``cnn.native_size``), then
-fits the confidence calibration on the validation tiles and
+only (synthetic-to-real adaptation), refits the size output at the native scale (``cnn.native_size``), adds
+the "visible" label style's heatmap head (``cnn.visible_head``), then fits the confidence calibration on the
+validation tiles (the visible style's on held-out synthetic images) and
 writes ``crater_cnn.pt`` (state dict) and ``config.json`` (architecture, inference settings,
 calibration, training provenance and validation scores) into ``--out``; the saved weights are the moving
 average of the last ~1000 steps' weights (``TrainConfig.ema_decay``). A fixed step count, seed and thread count
@@ -37,6 +38,7 @@ from catalog.detect.cnn.native_size import NativeSizeConfig, fit_native_size
 from catalog.detect.cnn.sampler import PatchSampler, SamplerConfig
 from catalog.detect.cnn.sources import Source
 from catalog.detect.cnn.synthetic import DEFAULT_CACHE, LABEL_RULES, SynthConfig, load_synthetic
+from catalog.detect.cnn.visible_head import VisibleHeadConfig, fit_visible_head
 
 log = logging.getLogger("catalog.detect.train")
 
@@ -76,6 +78,8 @@ class TrainConfig:
         labelled diameter at 8-12 px 0.89-0.91 -> 0.93-0.98; fused NAC F1 0.796 -> 0.795 under the evaluation's
         rule, 0.673 -> 0.730 with detections under 8 px dropped before matching, 0.733 -> 0.743 with every
         detection scored; held-out sim F1 0.810 -> 0.802.
+    visible_head: after that, the heatmap head of label style "visible" fitted on synthetic patches, the rest
+        frozen (``cnn.visible_head``; steps 0 = none). The NAC-style outputs do not change.
     """
 
     steps: int = 8000
@@ -92,6 +96,7 @@ class TrainConfig:
     distill_nac_fraction: float = 1.0
     ema_decay: float = 0.999
     native_size: NativeSizeConfig = NativeSizeConfig()
+    visible_head: VisibleHeadConfig = VisibleHeadConfig()
 
 
 def _optimise(net: CraterNet, sampler: PatchSampler, config: TrainConfig, steps: int, lr: float,
@@ -162,19 +167,20 @@ def distill_network(teacher_net: CraterNet, sampler: PatchSampler, config: Train
 
 
 def calibrate(weights: Path, val_sources: list[Source], inference: InferenceConfig,
-              write_config: Callable[[InferenceConfig, Calibration], None]) -> tuple[Calibration, float, dict]:
-    """Fit the calibration on the validation sources, pick the F1-best confidence cut and score it.
+              write_config: Callable[[InferenceConfig, Calibration], None],
+              label_style: str = "nac") -> tuple[Calibration, float, dict]:
+    """Fit ``label_style``'s calibration on the validation sources, pick the F1-best confidence cut and score it.
 
-    ``write_config`` stores a (inference, calibration) pair next to ``weights`` so the detector can
-    be reloaded with it; the detections are re-matched after calibration because the size term of
-    the calibration may reorder them.
+    ``write_config`` stores a (inference, calibration) pair of that style next to ``weights`` (the inference's
+    ``min_confidence`` is the style's cut) so the detector can be reloaded with it; the detections are re-matched
+    after calibration because the size term of the calibration may reorder them.
     """
     open_inference = replace(inference, min_confidence=0.0)
     write_config(open_inference, Calibration())
-    raw = validate.evaluate(CnnDetector(weights), val_sources)
+    raw = validate.evaluate(CnnDetector(weights, label_style=label_style), val_sources)
     calibration = fit_calibration(raw.det[:, 3], raw.det[:, 2], raw.det_truth >= 0)
     write_config(open_inference, calibration)
-    calibrated = validate.evaluate(CnnDetector(weights), val_sources)
+    calibrated = validate.evaluate(CnnDetector(weights, label_style=label_style), val_sources)
     cuts = np.round(np.arange(0.2, 0.71, 0.05), 2)
     f1 = [validate.scores(calibrated, min_confidence=c)["f1"] for c in cuts]
     best = float(cuts[int(np.nanargmax(f1))])
@@ -207,9 +213,11 @@ def main(argv: list[str] | None = None) -> int:
                         help="steps of the self-distillation stage after the training steps (see TrainConfig)")
     parser.add_argument("--native-size-steps", type=int, default=NativeSizeConfig.steps,
                         help="steps of the last stage, the native-scale size fit (cnn.native_size; 0 = skip)")
+    parser.add_argument("--visible-head-steps", type=int, default=VisibleHeadConfig.steps,
+                        help="steps of the visible label style's head fit (cnn.visible_head; 0 = no such head)")
     parser.add_argument("--init", type=Path, default=None,
                         help="experiments: skip the training steps and run the later stages (distillation, native-"
-                             "scale size fit) from these weights (a crater_cnn.pt)")
+                             "scale size fit, visible-style head) from these weights (a crater_cnn.pt)")
     parser.add_argument("--tta-symmetries", type=int, default=InferenceConfig.tta_symmetries,
                         help="test-time symmetries on level 0 stored in config.json and calibrated for")
     parser.add_argument("--tta-coarse-symmetries", type=int, default=InferenceConfig.tta_coarse_symmetries,
@@ -226,11 +234,14 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--{name}: must be >= 1, got {getattr(args, name)}")
     if not 0.0 <= args.ema_decay < 1.0:
         parser.error(f"--ema-decay: must be in [0, 1), got {args.ema_decay}")
-    for name in ("sim_images", "distill_steps", "native_size_steps"):
+    for name in ("sim_images", "distill_steps", "native_size_steps", "visible_head_steps"):
         if getattr(args, name) < 0:
             parser.error(f"--{name.replace('_', '-')}: must be >= 0, got {getattr(args, name)}")
-    if args.init is not None and args.distill_steps == 0 and args.native_size_steps == 0:
-        parser.error("--init: needs --distill-steps or --native-size-steps > 0")
+    if args.init is not None and args.distill_steps == 0 and args.native_size_steps == 0 \
+            and args.visible_head_steps == 0:
+        parser.error("--init: needs --distill-steps, --native-size-steps or --visible-head-steps > 0")
+    if args.visible_head_steps and args.sim_images == 0:
+        parser.error("--visible-head-steps: needs synthetic images (--sim-images > 0)")
     try:
         inference = InferenceConfig(tta_symmetries=args.tta_symmetries,
                                     tta_coarse_symmetries=args.tta_coarse_symmetries)
@@ -247,11 +258,14 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    visible_head = replace(VisibleHeadConfig(), steps=args.visible_head_steps)
+    if args.quick:
+        visible_head = replace(visible_head, steps=min(visible_head.steps, 50), calibration_seeds=(64, 66))
     config = TrainConfig(steps=200 if args.quick else args.steps, seed=args.seed, bfloat16=args.bfloat16,
                          ema_decay=args.ema_decay,
                          distill_steps=min(args.distill_steps, 100) if args.quick else args.distill_steps,
                          native_size=replace(NativeSizeConfig(), steps=min(args.native_size_steps, 50) if args.quick
-                                             else args.native_size_steps))
+                                             else args.native_size_steps), visible_head=visible_head)
     model_config, sampler_config, synth = ModelConfig(), SamplerConfig(), SynthConfig(label_rule=args.sim_labels)
     sim_seeds = range(min(args.sim_images, 4) if args.quick else args.sim_images)
     sim_sources = load_synthetic(sim_seeds, args.cache, synth)
@@ -270,9 +284,15 @@ def main(argv: list[str] | None = None) -> int:
         net, distill_log = distill_network(net, distill_sampler, config, args.minutes)
         train_log = {**train_log, "distillation": distill_log}
     if config.native_size.steps:
-        train_log = {**train_log, "native_size": fit_native_size(net, train_sources + sim_sources, config.native_size,
-                                                                 sampler_config, seed=config.seed + 2)}
+        fit_log = fit_native_size(net, train_sources + sim_sources, config.native_size, sampler_config,
+                                  seed=config.seed + 2)
+        train_log = {**train_log, "native_size_log": fit_log}
         log.info("native-scale size fit: %d steps", config.native_size.steps)
+    if config.visible_head.steps:
+        fit_log = fit_visible_head(net, sim_sources, config.visible_head, sampler_config, seed=config.seed + 3)
+        train_log = {**train_log, "visible_head_log": fit_log}
+        log.info("visible-style heatmap head: %d steps", config.visible_head.steps)
+    model_config = net.config  # the stages may have added a head
 
     args.out.mkdir(parents=True, exist_ok=True)
     weights, config_path = args.out / WEIGHTS_NAME, args.out / "config.json"
@@ -283,15 +303,27 @@ def main(argv: list[str] | None = None) -> int:
                                "nac_train_tiles": [s.name for s in train_sources],
                                "nac_validation_tiles": list(VALIDATION_TILES)}}
 
-    def write_config(inference_: InferenceConfig, calibration_: Calibration) -> None:
-        write_text_atomic(config_path, json.dumps(bundle_config(model_config, inference_, calibration_, provenance),
-                                                  indent=1))
+    def write_config(inference_: InferenceConfig, calibration_: Calibration,
+                     styles: dict[str, tuple[Calibration, float]] | None = None) -> None:
+        write_text_atomic(config_path, json.dumps(bundle_config(model_config, inference_, calibration_, provenance,
+                                                                styles), indent=1))
 
     calibration, cut, val_scores = calibrate(weights, val_sources, inference, write_config)
     provenance["validation"] = {"nac": val_scores}
-    write_config(replace(inference, min_confidence=cut), calibration)
+    final = replace(inference, min_confidence=cut)
+    write_config(final, calibration)
     log.info("validation (NAC, D >= 8 px, confidence >= %.2f): P %.3f R %.3f F1 %.3f", cut,
              val_scores["precision"], val_scores["recall"], val_scores["f1"])
+    if model_config.visible_head:
+        seeds = range(*config.visible_head.calibration_seeds)
+        held_out = load_synthetic(seeds, args.cache, synth)
+        visible = calibrate(weights, held_out, inference, lambda inf, cal: write_config(
+            final, calibration, {"visible": (cal, inf.min_confidence)}), label_style="visible")
+        provenance["validation"]["visible"] = {"sim_seeds": [seeds.start, seeds.stop], **visible[2]}
+        write_config(final, calibration, {"visible": visible[:2]})
+        log.info("validation (visible style, synthetic images %d-%d, confidence >= %.2f): P %.3f R %.3f F1 %.3f",
+                 seeds.start, seeds.stop - 1, visible[1], visible[2]["precision"], visible[2]["recall"],
+                 visible[2]["f1"])
     return 0
 
 

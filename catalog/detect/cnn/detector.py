@@ -21,6 +21,7 @@ from catalog.detect.cnn.model import CraterNet, ModelConfig
 from catalog.detect.cnn.postprocess import circle_nms, decode_peaks
 from catalog.detect.cnn.preprocess import downsample, level_to_input_px, normalize
 from catalog.detect.cnn.tta import SYMMETRY_SETS, Symmetry
+from catalog.detect.label_styles import LABEL_STYLES
 
 log = logging.getLogger(__name__)
 
@@ -145,24 +146,44 @@ def load_bundle(weights: str | Path) -> tuple[dict, dict]:
     return state, json.loads(config_path.read_text(encoding="utf-8"))
 
 
+def style_settings(bundle: dict, label_style: str, source: str | Path = "config.json") -> tuple[dict, float | None]:
+    """Calibration parameters and confidence cut (None: the inference settings' own) of ``label_style`` in a
+    ``config.json`` ``bundle``; ValueError naming ``source`` when the weights lack that style."""
+    if label_style == LABEL_STYLES[0]:
+        return bundle.get("calibration", {}), None
+    style = bundle.get("label_styles", {}).get(label_style)
+    if style is None:
+        styles = [LABEL_STYLES[0], *bundle.get("label_styles", {})]
+        raise ValueError(f"{source}: no label style {label_style!r} in these weights (they have {styles}); "
+                         "run `make train` to create weights with it")
+    return style["calibration"], style["min_confidence"]
+
+
 class CnnDetector:
-    """The trained crater network wrapped for whole images of any size (see :meth:`detect`)."""
+    """The trained crater network wrapped for whole images of any size (see :meth:`detect`).
+
+    ``label_style``: which craters it reports (``catalog.detect.label_styles``): "nac" (default) those the human NAC
+    labellers count, "visible" also the faint ones the synthetic sites' visible-truth rule counts; each style has
+    its own heatmap head, calibration and confidence cut (stored in ``config.json``)."""
 
     def __init__(self, weights: str | Path, device: str = "cpu", threads: int | None = None,
-                 config: InferenceConfig | None = None) -> None:
+                 config: InferenceConfig | None = None, label_style: str = LABEL_STYLES[0]) -> None:
         state, bundle = load_bundle(weights)
         if threads is not None and threads < 1:
             raise ValueError(f"threads: must be >= 1, got {threads}")
+        calibration, cut = style_settings(bundle, label_style, Path(weights).with_name("config.json"))
         self.threads = threads
         _pin_torch_threads(threads, force=True)
         self.device = torch.device(device)
+        self.label_style = label_style
         self.model_config = ModelConfig.from_dict(bundle["model"])
         known = {f.name for f in fields(InferenceConfig)}
-        self.config = config or InferenceConfig(**{k: v for k, v in bundle.get("inference", {}).items() if k in known})
-        self.calibration = Calibration(**bundle.get("calibration", {}))
+        stored = {k: v for k, v in bundle.get("inference", {}).items() if k in known}
+        self.config = config or InferenceConfig(**{**stored, **({} if cut is None else {"min_confidence": cut})})
+        self.calibration = Calibration(**calibration)
         net = CraterNet(self.model_config)
         net.load_state_dict(state)
-        self.net = InferenceNet(net.eval()).to(self.device)
+        self.net = InferenceNet(net.eval(), label_style).to(self.device)
 
     def _run_net(self, batch: torch.Tensor) -> torch.Tensor:
         """Network output (float32, on the CPU) for a (N, 1, H, W) batch, in bfloat16 when configured."""
@@ -279,6 +300,12 @@ class CnnDetector:
         return pd.DataFrame(circles, columns=list(COLUMNS))
 
 
-def bundle_config(model: ModelConfig, inference: InferenceConfig, calibration: Calibration, extra: dict) -> dict:
-    """The ``config.json`` content that :func:`load_bundle` reads (``extra`` adds provenance keys)."""
-    return {"model": model.to_dict(), "inference": asdict(inference), "calibration": calibration.to_dict(), **extra}
+def bundle_config(model: ModelConfig, inference: InferenceConfig, calibration: Calibration, extra: dict,
+                  styles: dict[str, tuple[Calibration, float]] | None = None) -> dict:
+    """The ``config.json`` content that :func:`load_bundle` reads: ``calibration`` and ``inference`` of the default
+    label style, ``styles`` the (calibration, confidence cut) of the others; ``extra`` adds provenance keys."""
+    out = {"model": model.to_dict(), "inference": asdict(inference), "calibration": calibration.to_dict()}
+    if styles:
+        out["label_styles"] = {name: {"calibration": cal.to_dict(), "min_confidence": cut}
+                               for name, (cal, cut) in styles.items()}
+    return {**out, **extra}

@@ -66,6 +66,10 @@ def test_psf_estimated_from_the_craters():
     fit = fit_depths(dtm, circles)  # psf_sigma_px None: estimated
     assert fit.psf_sigma_px == pytest.approx(2.0, abs=0.5)
     assert np.median(np.abs(fit.depth / (0.2 * diameters) - 1.0)) < 0.1
+    subset, few = circles[::2], DepthFitConfig(psf_min_craters=20)  # the PSF may come from some craters only
+    from_subset = fit_depths(dtm, circles, few, psf_circles=subset).psf_sigma_px
+    assert from_subset == estimate_psf_sigma(dtm, subset, few) == pytest.approx(2.0, abs=0.5)
+    assert fit_depths(dtm, circles, psf_circles=circles[:5]).psf_sigma_px == 0.0  # too few: the default PSF
 
 
 def test_sigma_covers_the_noise():

@@ -12,6 +12,7 @@ from rasterio.transform import from_origin
 from catalog.__main__ import main
 from catalog.crs import site_crs
 from catalog.detect import OUTPUT_COLUMNS
+from catalog.detect.cnn import DEFAULT_WEIGHTS
 from catalog.detect.eval_terrain import render_shaded, sensor_image
 
 CRS = site_crs(177.6, -45.4)
@@ -101,10 +102,24 @@ def test_no_craters_gives_empty_valid_parquet(tmp_path, capsys):
 
 def test_cnn_method_without_weights_is_a_clear_error(scene, capsys, monkeypatch):
     from catalog.detect import pipeline
-    monkeypatch.setattr(pipeline, "load_cnn", lambda weights=None, threads=None: (None, "w.pt: CNN weights not found"))
+    monkeypatch.setattr(pipeline, "load_cnn", lambda weights=None, threads=None, label_style="nac": (None, "w.pt: CNN weights not found"))
     code, err = _run(capsys, "--image", scene / "nac.tif", "--method", "cnn", "--out", scene / "cnn.parquet")
     assert code == 2 and "method: 'cnn' is unavailable (w.pt: CNN weights not found)" in err
     assert err.startswith(f"error: {scene / 'nac.tif'}: ")
     assert not (scene / "cnn.parquet").exists()
     code, _ = _run(capsys, "--image", scene / "nac.tif", "--method", "fused", "--out", scene / "fused.parquet")
     assert code == 0 and len(pd.read_parquet(scene / "fused.parquet")) > 0  # classical fallback
+
+
+@pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="no committed CNN weights (run `make train`)")
+def test_label_style_reaches_the_cnn(scene, capsys):
+    tables = {}
+    for style in ("nac", "visible"):
+        out = scene / f"style_{style}.parquet"
+        code, _ = _run(capsys, "--image", scene / "nac.tif", "--method", "cnn", "--label-style", style, "--out", out)
+        assert code == 0
+        tables[style] = pd.read_parquet(out)
+        assert list(tables[style].columns) == OUTPUT_COLUMNS + ["lon_deg", "lat_deg"] and len(tables[style]) > 0
+    assert not np.array_equal(tables["nac"]["confidence"].to_numpy(), tables["visible"]["confidence"].to_numpy())
+    with pytest.raises(SystemExit):
+        _run(capsys, "--image", scene / "nac.tif", "--label-style", "sharp", "--out", scene / "x.parquet")

@@ -139,3 +139,18 @@ def test_combine_depths_bounds_dtm_depths_without_a_shadow():
     assert list(out.source) == ["model", "model"]
     unbounded = combine_depths(dtm, shadow, MeasureConfig(no_shadow_bound=None))
     np.testing.assert_array_equal(unbounded.depth_px, [4.0, 4.0])
+
+
+def test_prior_centre_comes_from_the_reference_craters_only():
+    """40 confident craters at d/D 0.1 and 40 faint ones at 0.04: centred on all 80 the prior sits between them, on
+    the reference (confident) ones at 0.1, and a noisy reading is pulled there."""
+    diameter = np.full(81, 20.0)
+    depth = np.r_[np.full(40, 2.0), np.full(40, 0.8), 3.0]
+    readings = Depths(depth, np.r_[np.full(40, 0.3), np.full(40, 0.04), 3.0], np.full(81, "model", object))
+    reference = np.r_[np.ones(40, bool), np.zeros(40, bool), False]
+    config = DepthPriorConfig(log_sigma=0.28)
+    everything = shrink_to_prior(readings, diameter, config)
+    confident = shrink_to_prior(readings, diameter, config, reference)
+    assert confident.depth_px[80] == pytest.approx(2.0, rel=0.15)
+    assert everything.depth_px[80] < 0.8 * confident.depth_px[80]
+    np.testing.assert_allclose(confident.depth_px[40:80], 0.8, rtol=0.05)  # precise faint readings stay theirs
