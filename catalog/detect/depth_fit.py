@@ -318,7 +318,7 @@ def fit_depths(height: np.ndarray, circles: np.ndarray, config: DepthFitConfig =
     width / height per row for anisotropic (equirectangular) grids. A crater is fitted when its whole sample grid
     is valid and it spans ``config.min_diameter_px``; ``ok`` marks fits with a positive depth and a sigma within
     ``config.max_sigma_fraction`` of it. ``psf_circles``: the craters the PSF is estimated from when the config gives
-    none (None = ``circles``).
+    none (None, or too few of them to estimate it: ``circles``).
     """
     circles = np.asarray(circles, float).reshape(-1, 3)
     if np.ndim(height) != 2:
@@ -326,8 +326,12 @@ def fit_depths(height: np.ndarray, circles: np.ndarray, config: DepthFitConfig =
     height = np.asarray(height, np.float32)
     psf = config.psf_sigma_px
     if psf is None:
-        reference = circles if psf_circles is None else np.asarray(psf_circles, float).reshape(-1, 3)
-        estimated = estimate_psf_sigma(height, reference, config, x_scale) if len(reference) else None
+        estimated = None
+        if psf_circles is not None:  # the given subset first, all the craters when it has too few
+            subset = np.asarray(psf_circles, float).reshape(-1, 3)
+            estimated = estimate_psf_sigma(height, subset, config, x_scale) if len(subset) else None
+        if estimated is None and len(circles):
+            estimated = estimate_psf_sigma(height, circles, config, x_scale)
         psf = config.psf_default_px if estimated is None else estimated
         LOG.info("DTM PSF sigma %.2f px (%s)", psf, "estimated from the craters" if estimated is not None
                  else "default: too few craters to estimate it")

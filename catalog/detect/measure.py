@@ -102,7 +102,7 @@ class MeasureConfig:
     no_shadow_bound: how a missing dark run bounds a DTM depth (None = not used; see :class:`ShadowBoundConfig`).
     site_statistics_min_confidence: the site statistics that DTM depths rest on (the DTM's PSF estimate and the
         centre of the d/D prior) come from the craters detected with at least this confidence (0.7; None = from
-        every crater); every crater is still measured. Low-confidence detections are mostly small, faint craters
+        every crater, also when too few craters pass the cut to estimate them); every crater is still measured. Low-confidence detections are mostly small, faint craters
         whose profiles pull the PSF estimate and the prior's d/D down (the detection set's composition then moves
         every depth): sim tuning sites 10-15, median DTM depth error 13.5 -> 13.4 % (CNN style "nac") and
         14.4 -> 13.7 % (style "visible") against every crater; 0.5 gave 13.5 / 14.1 %.
@@ -221,10 +221,15 @@ def shrink_to_prior(depths: Depths, diameter_px: np.ndarray, config: DepthPriorC
     the reading's relative sigma, ``t = config.log_sigma``; the sigma becomes ``d / sqrt(1 / t^2 + 1 / r^2)``.
     Precise readings (resolved craters) barely move, noisy ones move most of the way to the site's typical d/D.
     Without a prior (too few readings) the depths are returned unchanged. ``reference``: (k,) bool, the readings the
-    prior is centred on (None = all).
+    prior is centred on (None, or too few usable ones among them: all).
     """
-    sel = slice(None) if reference is None else np.asarray(reference, bool)
-    mu = prior_log_ratio(Depths(depths.depth_px[sel], depths.sigma_px[sel]), np.asarray(diameter_px, float)[sel], config)
+    mu = None
+    if reference is not None:
+        ref = np.asarray(reference, bool)
+        mu = prior_log_ratio(Depths(depths.depth_px[ref], depths.sigma_px[ref]), np.asarray(diameter_px, float)[ref],
+                             config)
+    if mu is None:
+        mu = prior_log_ratio(depths, diameter_px, config)
     if mu is None:
         return depths
     d, diameter = depths.depth_px, np.asarray(diameter_px, float)

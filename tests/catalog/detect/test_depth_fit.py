@@ -69,7 +69,8 @@ def test_psf_estimated_from_the_craters():
     subset, few = circles[::2], DepthFitConfig(psf_min_craters=20)  # the PSF may come from some craters only
     from_subset = fit_depths(dtm, circles, few, psf_circles=subset).psf_sigma_px
     assert from_subset == estimate_psf_sigma(dtm, subset, few) == pytest.approx(2.0, abs=0.5)
-    assert fit_depths(dtm, circles, psf_circles=circles[:5]).psf_sigma_px == 0.0  # too few: the default PSF
+    fallback = fit_depths(dtm, circles, psf_circles=circles[:5]).psf_sigma_px  # too few: from all the craters
+    assert fallback == estimate_psf_sigma(dtm, circles)
 
 
 def test_sigma_covers_the_noise():

@@ -154,3 +154,5 @@ def test_prior_centre_comes_from_the_reference_craters_only():
     assert confident.depth_px[80] == pytest.approx(2.0, rel=0.15)
     assert everything.depth_px[80] < 0.8 * confident.depth_px[80]
     np.testing.assert_allclose(confident.depth_px[40:80], 0.8, rtol=0.05)  # precise faint readings stay theirs
+    too_few = np.r_[np.ones(5, bool), np.zeros(76, bool)]  # under the prior's minimum: centred on all readings
+    np.testing.assert_allclose(shrink_to_prior(readings, diameter, config, too_few).depth_px, everything.depth_px)
