@@ -67,7 +67,8 @@ def _conv(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
 
 
 class CraterNet(nn.Module):
-    """Encoder (strides 2-16) with a feature-pyramid decoder back to ``config.stride`` and two 1x1 heads.
+    """Encoder (strides 2-16) with a feature-pyramid decoder back to ``config.stride`` and 1x1 heads (a heatmap
+    per label style, a shared regression).
 
     Input (N, 1, H, W) normalised float32 with H, W multiples of 16; output (N, 4, H/s, W/s) with
     s = ``config.stride``: centre-heatmap logit (of the chosen label style's head), log(diameter in input
