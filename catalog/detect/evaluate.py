@@ -47,11 +47,11 @@ TARGETS = [
 ]
 
 
-def sim_label_style(weights: Path | None) -> str:
-    """The CNN label style the sim sections use: "visible" (the sim truth's convention) when ``weights`` have it,
-    else "nac" (logged)."""
+def sim_label_style(config: DetectConfig) -> str:
+    """The CNN label style the sim sections use: "visible" (the sim truth's convention) when ``config``'s weights
+    have it, else "nac" (logged). The detector it loads is the one the sections then reuse (``load_cnn``'s cache)."""
     try:
-        load_cnn(weights, None, "visible")
+        load_cnn(config.cnn_weights, config.cnn_threads, "visible")
     except ValueError as exc:
         LOG.warning("sim sections score the 'nac' label style: %s", exc)
         return "nac"
@@ -282,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
         LOG.info("wrote %s", args.truth_overlay)
     if "sim" in wanted:
         report["sim_seeds"] = [args.sim_seed0, args.sim_seed0 + n_sim - 1]
-        report["sim_label_style"] = sim_label_style(args.weights) if fused != "classical" else None
+        report["sim_label_style"] = sim_label_style(config) if fused != "classical" else None
         sim_config = replace(config, cnn_label_style=report["sim_label_style"] or "nac")
         report["sim_fused_image"] = evaluate_section(sim_scenes(n_sim, seed0=args.sim_seed0), fused, "sim",
                                                      sim_config)

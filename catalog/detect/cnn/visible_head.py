@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import torch
 
+from catalog.detect.cnn.head_fit import fit_parameters
 from catalog.detect.cnn.loss import focal_heatmap_loss
 from catalog.detect.cnn.model import CraterNet
 from catalog.detect.cnn.sampler import PatchSampler, SamplerConfig
@@ -46,21 +47,11 @@ def fit_visible_head(net: CraterNet, sim_sources: list[Source], config: VisibleH
     torch.manual_seed(seed)
     net.eval()
     head = net.visible_heatmap
-    opt = torch.optim.AdamW(head.parameters(), lr=config.lr, weight_decay=0.0)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=config.lr, total_steps=max(config.steps, 1),
-                                                pct_start=0.1)
-    history, running = [], []
-    for step in range(config.steps):
+
+    def batch_loss() -> torch.Tensor:
         batch = sampler.batch(config.batch)
         with torch.no_grad():
             features = net.features(batch["image"])
-        loss = focal_heatmap_loss(head(features), batch["heat"], batch["heat_weight"])
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        sched.step()
-        running.append(loss.item())
-        if (step + 1) % 100 == 0 or step + 1 == config.steps:
-            history.append({"step": step + 1, "heat_loss": sum(running) / len(running)})
-            running = []
-    return {"steps_run": config.steps, "history": history}
+        return focal_heatmap_loss(head(features), batch["heat"], batch["heat_weight"])
+
+    return fit_parameters(head.parameters(), batch_loss, config.steps, config.lr, "heat_loss")
