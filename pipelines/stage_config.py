@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from catalog.db import CatalogConfig
+from catalog.detect.label_styles import LABEL_STYLES
 
 SITES_DIR = Path(__file__).resolve().parent / "sites"
 
@@ -53,16 +54,21 @@ class DetectConfig:
     method: ``catalog.detect.detect_craters`` method ("fused" = CNN + classical).
     tile_px: core tile side in pixels (512); halo_px: overlap read around each core (64), which bounds
     the largest crater seen whole (about 2 * halo_px across); min_confidence: detections below are dropped (0).
+    label_style: which craters the CNN reports (``catalog.detect.label_styles``): "nac" (default) those the human
+    NAC labellers count, "visible" also the faint ones the synthetic sites' visible-truth rule counts.
     """
 
     method: str = "fused"
     tile_px: int = 512
     halo_px: int = 64
     min_confidence: float = 0.0
+    label_style: str = LABEL_STYLES[0]
 
     def __post_init__(self) -> None:
         if self.tile_px < 16 or self.halo_px < 0:
             raise ValueError(f"DetectConfig: tile_px must be >= 16 and halo_px >= 0, got {self}")
+        if self.label_style not in LABEL_STYLES:
+            raise ValueError(f"DetectConfig: label_style must be one of {LABEL_STYLES}, got {self.label_style!r}")
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ from rasterio.windows import transform as window_transform
 from tqdm import tqdm
 
 from catalog.atomic import atomic_path
+from catalog.detect.pipeline import DetectConfig as CraterDetectConfig
 from pipelines.stage_config import DaskConfig, DetectConfig
 
 log = logging.getLogger(__name__)
@@ -140,7 +141,8 @@ def detect_tile(job: DetectJob, tile: RasterTile) -> str:
     else:
         found = resolve_detector(job.detector)(image, dem, res, sun_azimuth_deg=job.sun_azimuth_deg,
                                                 sun_incidence_deg=job.sun_incidence_deg, method=job.config.method,
-                                                transform=transform, crs=crs)
+                                                transform=transform, crs=crs,
+                                                config=CraterDetectConfig(cnn_label_style=job.config.label_style))
     cols, rows = ~full_transform @ (found["x_m"].to_numpy(float), found["y_m"].to_numpy(float))
     core = ((rows >= tile.row0) & (rows < tile.row0 + tile.rows) & (cols >= tile.col0)
             & (cols < tile.col0 + tile.cols))

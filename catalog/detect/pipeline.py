@@ -47,7 +47,7 @@ class DetectConfig:
         the scale space scored by a small learned polar-profile network (see ``catalog.detect.global_dem``;
         trained on LDEM_4 0-90 E vs Head 2010, 90-180 E held out).
     cnn_weights: CNN weights file; None = ``catalog.detect.cnn.DEFAULT_WEIGHTS``.
-    cnn_label_style: which craters the CNN reports (``catalog.detect.cnn.model.LABEL_STYLES``): "nac" (default)
+    cnn_label_style: which craters the CNN reports (``catalog.detect.label_styles``): "nac" (default)
         those the human NAC labellers count, "visible" also the faint ones that the synthetic sites' visible-truth
         rule counts (apparent depth / D >= 0.05); the weights must have that style.
     cnn_flip_tta: accuracy-vs-speed switch of the CNN: test-time augmentation over symmetries of the image

@@ -2,12 +2,12 @@
 
 Trains :class:`~catalog.detect.cnn.model.CraterNet` on patches of synthetic renderings (``sim``) and of
 the real NAC training tiles (minus the fixed validation tiles), mixed, then fine-tuned on the real tiles
-only (synthetic-to-real adaptation), refits the size output at the native scale (``cnn.native_size``), adds
-the "visible" label style's heatmap head (``cnn.visible_head``), then fits the confidence calibration on the
-validation tiles (the visible style's on held-out synthetic images) and
-writes ``crater_cnn.pt`` (state dict) and ``config.json`` (architecture, inference settings,
-calibration, training provenance and validation scores) into ``--out``; the saved weights are the moving
-average of the last ~1000 steps' weights (``TrainConfig.ema_decay``). A fixed step count, seed and thread count
+only (synthetic-to-real adaptation), refits the size output at the native scale (``cnn.native_size``), trains
+the "visible" label style's network from it on synthetic patches (:func:`train_visible_style`), then fits the
+confidence calibrations on the validation tiles (the visible style's on held-out synthetic images) and
+writes ``crater_cnn.pt`` and ``crater_cnn_visible.pt`` (state dicts) and ``config.json`` (architecture, inference
+settings, calibrations, training provenance and validation scores) into ``--out``; the saved weights are the
+moving average of the last ~1000 steps' weights (``TrainConfig.ema_decay``). A fixed step count, seed and thread count
 make the run reproducible on one kind of CPU; ``--minutes`` caps wall time for experiments (then it is not).
 """
 from __future__ import annotations
@@ -30,7 +30,8 @@ from catalog.atomic import atomic_path, write_text_atomic
 from catalog.detect.cnn import validate
 from catalog.detect.cnn.calibration import Calibration, fit_calibration
 from catalog.detect.cnn.distill import TtaTeacher, distill_loss
-from catalog.detect.cnn.detector import CnnDetector, InferenceConfig, bundle_config, load_bundle, native_bfloat16
+from catalog.detect.cnn.detector import (CnnDetector, InferenceConfig, bundle_config, load_bundle, native_bfloat16,
+                                         style_weights_name)
 from catalog.detect.cnn.loss import crater_loss
 from catalog.detect.cnn.model import CraterNet, ModelConfig
 from catalog.detect.cnn.nac import DEFAULT_NAC_DIR, VALIDATION_TILES, load_nac_sources, nac_tile_names
@@ -38,11 +39,32 @@ from catalog.detect.cnn.native_size import NativeSizeConfig, fit_native_size
 from catalog.detect.cnn.sampler import PatchSampler, SamplerConfig
 from catalog.detect.cnn.sources import Source
 from catalog.detect.cnn.synthetic import DEFAULT_CACHE, LABEL_RULES, SynthConfig, load_synthetic
-from catalog.detect.cnn.visible_head import VisibleHeadConfig, fit_visible_head
 
 log = logging.getLogger("catalog.detect.train")
 
 WEIGHTS_NAME = "crater_cnn.pt"
+
+
+@dataclass(frozen=True)
+class VisibleStyleConfig:
+    """The network of label style "visible" (``catalog.detect.label_styles``): a copy of the trained NAC-style
+    network trained further, every parameter, on synthetic patches only, whose positives follow the visible-truth
+    rule that the style reports. The NAC-style network's last stage is a fine-tune on the real tiles, which makes
+    it skip the faint craters the NAC labellers skip; this stage undoes that for the other convention.
+
+    steps: AdamW steps (1000; 0 = no visible style). lr: peak learning rate of their one-cycle schedule (1e-3).
+    ema_decay: the saved weights' moving average decay per step (0 = the last step's weights).
+    calibration_seeds: [first, stop) of the synthetic images the style's calibration and confidence cut are
+    fitted on ((64, 80): after the training images 0-63, before the CNN's own held-out images 1000-1011; the
+    evaluation's sim sites are drawn by another generator).
+    Round 14 (``docs/benchmarks/detect_cnn.md``): sim tuning sites F1 0.812 with round 13's second heatmap head on
+    the frozen NAC body, 0.865 with this network after 1000 steps.
+    """
+
+    steps: int = 1000
+    lr: float = 1e-3
+    ema_decay: float = 0.0
+    calibration_seeds: tuple[int, int] = (64, 80)
 
 
 @dataclass(frozen=True)
@@ -78,8 +100,8 @@ class TrainConfig:
         labelled diameter at 8-12 px 0.89-0.91 -> 0.93-0.98; fused NAC F1 0.796 -> 0.795 under the evaluation's
         rule, 0.673 -> 0.730 with detections under 8 px dropped before matching, 0.733 -> 0.743 with every
         detection scored; held-out sim F1 0.810 -> 0.802.
-    visible_head: after that, the heatmap head of label style "visible" fitted on synthetic patches, the rest
-        frozen (``cnn.visible_head``; steps 0 = none). The NAC-style outputs do not change.
+    visible_style: after that, the network of label style "visible" (:class:`VisibleStyleConfig`), trained from
+        the NAC-style one; the NAC-style network does not change.
     """
 
     steps: int = 8000
@@ -96,7 +118,7 @@ class TrainConfig:
     distill_nac_fraction: float = 1.0
     ema_decay: float = 0.999
     native_size: NativeSizeConfig = NativeSizeConfig()
-    visible_head: VisibleHeadConfig = VisibleHeadConfig()
+    visible_style: VisibleStyleConfig = VisibleStyleConfig()
 
 
 def _optimise(net: CraterNet, sampler: PatchSampler, config: TrainConfig, steps: int, lr: float,
@@ -166,6 +188,23 @@ def distill_network(teacher_net: CraterNet, sampler: PatchSampler, config: Train
     return student, train_log
 
 
+def train_visible_style(net: CraterNet, sim_sources: list[Source], config: TrainConfig,
+                        sampler_config: SamplerConfig = SamplerConfig(), minutes: float | None = None
+                        ) -> tuple[CraterNet, dict]:
+    """The label style "visible" network (:class:`VisibleStyleConfig`): a copy of ``net`` trained by the crater
+    loss on patches of ``sim_sources`` (synthetic images labelled by the visible-truth rule) drawn with
+    ``sampler_config``, seeded by ``config.seed + 3``; ``net`` is not modified. Returns it (eval mode) and a log."""
+    if not sim_sources:
+        raise ValueError("sim_sources: the visible style's network needs synthetic training images")
+    style = config.visible_style
+    torch.manual_seed(config.seed + 3)
+    sampler = PatchSampler(sim_sources, net.config, sampler_config, seed=config.seed + 3)
+    student = copy.deepcopy(net)
+    train_log = _optimise(student, sampler, config, style.steps, style.lr, lambda step: None, None, minutes,
+                          style.ema_decay)
+    return student, train_log
+
+
 def calibrate(weights: Path, val_sources: list[Source], inference: InferenceConfig,
               write_config: Callable[[InferenceConfig, Calibration], None],
               label_style: str = "nac") -> tuple[Calibration, float, dict]:
@@ -213,11 +252,11 @@ def main(argv: list[str] | None = None) -> int:
                         help="steps of the self-distillation stage after the training steps (see TrainConfig)")
     parser.add_argument("--native-size-steps", type=int, default=NativeSizeConfig.steps,
                         help="steps of the last stage, the native-scale size fit (cnn.native_size; 0 = skip)")
-    parser.add_argument("--visible-head-steps", type=int, default=VisibleHeadConfig.steps,
-                        help="steps of the visible label style's head fit (cnn.visible_head; 0 = no such head)")
+    parser.add_argument("--visible-steps", type=int, default=VisibleStyleConfig.steps,
+                        help="steps of the visible label style's network (VisibleStyleConfig; 0 = no such style)")
     parser.add_argument("--init", type=Path, default=None,
                         help="experiments: skip the training steps and run the later stages (distillation, native-"
-                             "scale size fit, visible-style head) from these weights (a crater_cnn.pt)")
+                             "scale size fit, visible style's network) from these weights (a crater_cnn.pt)")
     parser.add_argument("--tta-symmetries", type=int, default=InferenceConfig.tta_symmetries,
                         help="test-time symmetries on level 0 stored in config.json and calibrated for")
     parser.add_argument("--tta-coarse-symmetries", type=int, default=InferenceConfig.tta_coarse_symmetries,
@@ -234,14 +273,14 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--{name}: must be >= 1, got {getattr(args, name)}")
     if not 0.0 <= args.ema_decay < 1.0:
         parser.error(f"--ema-decay: must be in [0, 1), got {args.ema_decay}")
-    for name in ("sim_images", "distill_steps", "native_size_steps", "visible_head_steps"):
+    for name in ("sim_images", "distill_steps", "native_size_steps", "visible_steps"):
         if getattr(args, name) < 0:
             parser.error(f"--{name.replace('_', '-')}: must be >= 0, got {getattr(args, name)}")
     if args.init is not None and args.distill_steps == 0 and args.native_size_steps == 0 \
-            and args.visible_head_steps == 0:
-        parser.error("--init: needs --distill-steps, --native-size-steps or --visible-head-steps > 0")
-    if args.visible_head_steps and args.sim_images == 0:
-        parser.error("--visible-head-steps: needs synthetic images (--sim-images > 0)")
+            and args.visible_steps == 0:
+        parser.error("--init: needs --distill-steps, --native-size-steps or --visible-steps > 0")
+    if args.visible_steps and args.sim_images == 0:
+        parser.error("--visible-steps: needs synthetic images (--sim-images > 0)")
     try:
         inference = InferenceConfig(tta_symmetries=args.tta_symmetries,
                                     tta_coarse_symmetries=args.tta_coarse_symmetries)
@@ -258,14 +297,14 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    visible_head = replace(VisibleHeadConfig(), steps=args.visible_head_steps)
+    visible_style = replace(VisibleStyleConfig(), steps=args.visible_steps)
     if args.quick:
-        visible_head = replace(visible_head, steps=min(visible_head.steps, 50), calibration_seeds=(64, 66))
+        visible_style = replace(visible_style, steps=min(visible_style.steps, 50), calibration_seeds=(64, 66))
     config = TrainConfig(steps=200 if args.quick else args.steps, seed=args.seed, bfloat16=args.bfloat16,
                          ema_decay=args.ema_decay,
                          distill_steps=min(args.distill_steps, 100) if args.quick else args.distill_steps,
                          native_size=replace(NativeSizeConfig(), steps=min(args.native_size_steps, 50) if args.quick
-                                             else args.native_size_steps), visible_head=visible_head)
+                                             else args.native_size_steps), visible_style=visible_style)
     model_config, sampler_config, synth = ModelConfig(), SamplerConfig(), SynthConfig(label_rule=args.sim_labels)
     sim_seeds = range(min(args.sim_images, 4) if args.quick else args.sim_images)
     sim_sources = load_synthetic(sim_seeds, args.cache, synth)
@@ -288,16 +327,18 @@ def main(argv: list[str] | None = None) -> int:
                                   seed=config.seed + 2)
         train_log = {**train_log, "native_size_log": fit_log}
         log.info("native-scale size fit: %d steps", config.native_size.steps)
-    if config.visible_head.steps:
-        fit_log = fit_visible_head(net, sim_sources, config.visible_head, sampler_config, seed=config.seed + 3)
-        train_log = {**train_log, "visible_head_log": fit_log}
-        log.info("visible-style heatmap head: %d steps", config.visible_head.steps)
-    model_config = net.config  # the stages may have added a head
+    visible_net = None
+    if config.visible_style.steps:
+        log.info("visible label style's network: %d steps", config.visible_style.steps)
+        visible_net, style_log = train_visible_style(net, sim_sources, config, sampler_config, args.minutes)
+        train_log = {**train_log, "visible_style_log": style_log}
 
     args.out.mkdir(parents=True, exist_ok=True)
     weights, config_path = args.out / WEIGHTS_NAME, args.out / "config.json"
-    with atomic_path(weights) as tmp:
-        torch.save(net.state_dict(), tmp)
+    for network, path in ((net, weights), (visible_net, args.out / style_weights_name("visible"))):
+        if network is not None:
+            with atomic_path(path) as tmp:
+                torch.save(network.state_dict(), tmp)
     provenance = {"training": {**asdict(config), "sampler": asdict(sampler_config), "synthetic": asdict(synth),
                                "sim_seeds": [sim_seeds.start, sim_seeds.stop], **train_log,
                                "nac_train_tiles": [s.name for s in train_sources],
@@ -314,8 +355,8 @@ def main(argv: list[str] | None = None) -> int:
     write_config(final, calibration)
     log.info("validation (NAC, D >= 8 px, confidence >= %.2f): P %.3f R %.3f F1 %.3f", cut,
              val_scores["precision"], val_scores["recall"], val_scores["f1"])
-    if model_config.visible_head:
-        seeds = range(*config.visible_head.calibration_seeds)
+    if visible_net is not None:
+        seeds = range(*config.visible_style.calibration_seeds)
         held_out = load_synthetic(seeds, args.cache, synth)
         visible = calibrate(weights, held_out, inference, lambda inf, cal: write_config(
             final, calibration, {"visible": (cal, inf.min_confidence)}), label_style="visible")

@@ -120,6 +120,24 @@ def test_bad_config_is_a_one_line_error(tmp_path, capsys):
     assert main(["--site", "no_such_site"]) == 2
 
 
+def test_label_style_setting_reaches_the_detector(tmp_path):
+    toml = make_fake_site(tmp_path, seed=1)
+    toml.write_text(toml.read_text().replace("[ortho_detect]\n", '[ortho_detect]\nlabel_style = "visible"\n'))
+    config = load_map_config(toml)
+    assert (config.orbital_detect.label_style, config.ortho_detect.label_style) == ("nac", "visible")
+    styles = []
+
+    def recording_detector(*args, config=None, **kwargs):
+        styles.append(config.cnn_label_style)
+        return disc_detector(*args, **kwargs)
+
+    build_site_catalog(toml, tmp_path / "build", detector=recording_detector, ortho_builder=fake_ortho_builder)
+    assert set(styles) == {"nac", "visible"}
+    toml.write_text(toml.read_text().replace('label_style = "visible"', 'label_style = "sharp"'))
+    with pytest.raises(ValueError, match="label_style must be one of"):
+        load_map_config(toml)
+
+
 def _worker_malloc_environment() -> dict[str, str]:
     import os
     return {k: os.environ.get(k, "") for k in WORKER_MALLOC_ENV}

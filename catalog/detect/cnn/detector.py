@@ -139,24 +139,46 @@ def load_bundle(weights: str | Path) -> tuple[dict, dict]:
     """State dict and ``config.json`` of a weights file; FileNotFoundError says how to make them."""
     weights = Path(weights)
     config_path = weights.with_name("config.json")
-    for path in (weights, config_path):
-        if not path.is_file():
-            raise FileNotFoundError(f"{path}: crater CNN weights not found; run `make train` to create them")
-    state = torch.load(weights, map_location="cpu", weights_only=True)
+    state = _load_state(weights)
+    if not config_path.is_file():
+        raise FileNotFoundError(f"{config_path}: crater CNN weights not found; run `make train` to create them")
     return state, json.loads(config_path.read_text(encoding="utf-8"))
 
 
-def style_settings(bundle: dict, label_style: str, source: str | Path = "config.json") -> tuple[dict, float | None]:
-    """Calibration parameters and confidence cut (None: the inference settings' own) of ``label_style`` in a
-    ``config.json`` ``bundle``; ValueError naming ``source`` when the weights lack that style."""
+def _load_state(weights: Path) -> dict:
+    """State dict of one network file; FileNotFoundError says how to make it."""
+    if not weights.is_file():
+        raise FileNotFoundError(f"{weights}: crater CNN weights not found; run `make train` to create them")
+    return torch.load(weights, map_location="cpu", weights_only=True)
+
+
+@dataclass(frozen=True)
+class StyleSettings:
+    """What ``config.json`` stores for one label style: its weights file beside ``config.json`` (None: the
+    default style's, the file the bundle was loaded from), calibration parameters and confidence cut (None: the
+    inference settings' own)."""
+
+    weights: str | None
+    calibration: dict
+    min_confidence: float | None
+
+
+def style_settings(bundle: dict, label_style: str, source: str | Path = "config.json") -> StyleSettings:
+    """The :class:`StyleSettings` of ``label_style`` in a ``config.json`` ``bundle``; ValueError naming ``source``
+    when the weights lack that style."""
     if label_style == LABEL_STYLES[0]:
-        return bundle.get("calibration", {}), None
+        return StyleSettings(None, bundle.get("calibration", {}), None)
     style = bundle.get("label_styles", {}).get(label_style)
     if style is None:
         styles = [LABEL_STYLES[0], *bundle.get("label_styles", {})]
         raise ValueError(f"{source}: no label style {label_style!r} in these weights (they have {styles}); "
                          "run `make train` to create weights with it")
-    return style["calibration"], style["min_confidence"]
+    return StyleSettings(style["weights"], style["calibration"], style["min_confidence"])
+
+
+def style_weights_name(label_style: str) -> str:
+    """File name of a non-default label style's network beside the default one (``crater_cnn_<style>.pt``)."""
+    return f"crater_cnn_{label_style}.pt"
 
 
 class CnnDetector:
@@ -164,14 +186,18 @@ class CnnDetector:
 
     ``label_style``: which craters it reports (``catalog.detect.label_styles``): "nac" (default) those the human NAC
     labellers count, "visible" also the faint ones the synthetic sites' visible-truth rule counts; each style has
-    its own heatmap head, calibration and confidence cut (stored in ``config.json``)."""
+    its own network (same architecture; ``weights`` is the default style's, the others' files lie beside it and
+    are named in ``config.json``), calibration and confidence cut."""
 
     def __init__(self, weights: str | Path, device: str = "cpu", threads: int | None = None,
                  config: InferenceConfig | None = None, label_style: str = LABEL_STYLES[0]) -> None:
         state, bundle = load_bundle(weights)
         if threads is not None and threads < 1:
             raise ValueError(f"threads: must be >= 1, got {threads}")
-        calibration, cut = style_settings(bundle, label_style, Path(weights).with_name("config.json"))
+        style = style_settings(bundle, label_style, Path(weights).with_name("config.json"))
+        if style.weights is not None:
+            state = _load_state(Path(weights).with_name(style.weights))
+        cut = style.min_confidence
         self.threads = threads
         _pin_torch_threads(threads, force=True)
         self.device = torch.device(device)
@@ -180,10 +206,10 @@ class CnnDetector:
         known = {f.name for f in fields(InferenceConfig)}
         stored = {k: v for k, v in bundle.get("inference", {}).items() if k in known}
         self.config = config or InferenceConfig(**{**stored, **({} if cut is None else {"min_confidence": cut})})
-        self.calibration = Calibration(**calibration)
+        self.calibration = Calibration(**style.calibration)
         net = CraterNet(self.model_config)
         net.load_state_dict(state)
-        self.net = InferenceNet(net.eval(), label_style).to(self.device)
+        self.net = InferenceNet(net.eval()).to(self.device)
 
     def _run_net(self, batch: torch.Tensor) -> torch.Tensor:
         """Network output (float32, on the CPU) for a (N, 1, H, W) batch, in bfloat16 when configured."""
@@ -303,9 +329,10 @@ class CnnDetector:
 def bundle_config(model: ModelConfig, inference: InferenceConfig, calibration: Calibration, extra: dict,
                   styles: dict[str, tuple[Calibration, float]] | None = None) -> dict:
     """The ``config.json`` content that :func:`load_bundle` reads: ``calibration`` and ``inference`` of the default
-    label style, ``styles`` the (calibration, confidence cut) of the others; ``extra`` adds provenance keys."""
+    label style, ``styles`` the (calibration, confidence cut) of the others, whose networks are the files
+    :func:`style_weights_name` beside the default one; ``extra`` adds provenance keys."""
     out = {"model": model.to_dict(), "inference": asdict(inference), "calibration": calibration.to_dict()}
     if styles:
-        out["label_styles"] = {name: {"calibration": cal.to_dict(), "min_confidence": cut}
-                               for name, (cal, cut) in styles.items()}
+        out["label_styles"] = {name: {"weights": style_weights_name(name), "calibration": cal.to_dict(),
+                                      "min_confidence": cut} for name, (cal, cut) in styles.items()}
     return {**out, **extra}

@@ -1,4 +1,4 @@
-"""The optimisation loop shared by the stages that refit a head of a trained network with its body frozen."""
+"""The optimisation loop of a stage that refits part of a trained network's head, body frozen (``cnn.native_size``)."""
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable

@@ -94,17 +94,17 @@ def add_upsampled_(fine: torch.Tensor, coarse: torch.Tensor) -> torch.Tensor:
 
 
 class InferenceNet(nn.Module):
-    """The inference graph of one trained :class:`CraterNet` in one label style (see the module docstring); same
-    input/output as ``net(x, label_style)``."""
+    """The inference graph of one trained :class:`CraterNet` (see the module docstring); same input/output as
+    ``net(x)``."""
 
-    def __init__(self, net: CraterNet, label_style: str = "nac") -> None:
+    def __init__(self, net: CraterNet) -> None:
         super().__init__()
         net = copy.deepcopy(net).eval()
         _fold_batchnorm(net)
         self.stages = nn.ModuleList([net.enc1, net.enc2, net.enc3, net.enc4])
         self.lat = nn.ModuleList([Pointwise.from_convs(c) for c in net.lat])
         self.smooth = net.smooth
-        self.head = Pointwise.from_convs(net.heatmap_head(label_style), net.regression, compensated=True)
+        self.head = Pointwise.from_convs(net.heatmap, net.regression, compensated=True)
         self.to(memory_format=torch.channels_last)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

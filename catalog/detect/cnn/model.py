@@ -7,19 +7,16 @@ from the cell to the crater centre. The same weights run on every level of an im
 the network only has to know craters of ``ModelConfig.d_min_px``..``d_max_px`` pixels.
 
 Label styles (``catalog.detect.label_styles``): the human NAC labels skip faint craters that the synthetic sites'
-visible-truth rule counts, and one heatmap cannot learn both conventions. So the network may carry a second 1x1
-heatmap head on the same features (``ModelConfig.visible_head``) for style "visible"; the first serves style
-"nac". Sizes and offsets are shared.
+visible-truth rule counts. Each style has a network of this architecture of its own
+(``catalog.detect.train.train_visible_style``).
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 
 import torch
 from torch import nn
 from torch.nn import functional as F
-
-from catalog.detect.label_styles import LABEL_STYLES
 
 
 @dataclass(frozen=True)
@@ -33,8 +30,6 @@ class ModelConfig:
         of stride 2); the offset head keeps centres sub-pixel.
     d_min_px, d_max_px: crater diameters (input pixels of one level) the network is trained to
         report (6, 56); larger craters are left to coarser pyramid levels.
-    visible_head: the network has the second heatmap head of label style "visible" (False; see the module
-        docstring and ``cnn.visible_head``).
     """
 
     widths: tuple[int, int, int, int] = (16, 24, 48, 64)
@@ -42,7 +37,6 @@ class ModelConfig:
     stride: int = 2
     d_min_px: float = 6.0
     d_max_px: float = 56.0
-    visible_head: bool = False
 
     def __post_init__(self) -> None:
         if self.stride not in (2, 4):
@@ -67,12 +61,12 @@ def _conv(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
 
 
 class CraterNet(nn.Module):
-    """Encoder (strides 2-16) with a feature-pyramid decoder back to ``config.stride`` and 1x1 heads (a heatmap
-    per label style, a shared regression).
+    """Encoder (strides 2-16) with a feature-pyramid decoder back to ``config.stride`` and 1x1 heads (heatmap,
+    regression).
 
     Input (N, 1, H, W) normalised float32 with H, W multiples of 16; output (N, 4, H/s, W/s) with
-    s = ``config.stride``: centre-heatmap logit (of the chosen label style's head), log(diameter in input
-    pixels), column offset and row offset (cells).
+    s = ``config.stride``: centre-heatmap logit, log(diameter in input pixels), column offset and row offset
+    (cells).
     """
 
     def __init__(self, config: ModelConfig | None = None) -> None:
@@ -92,29 +86,6 @@ class CraterNet(nn.Module):
         nn.init.constant_(self.heatmap.bias, -4.0)  # rare positives: start near p = 0.02
         with torch.no_grad():
             self.regression.bias.copy_(torch.tensor([2.5, 0.0, 0.0]))  # log(12 px)
-        if self.config.visible_head:
-            self.visible_heatmap = nn.Conv2d(wd, 1, 1)
-            nn.init.constant_(self.visible_heatmap.bias, -4.0)
-
-    def add_visible_head(self) -> None:
-        """Give the network the label style "visible" head (``config.visible_head`` becomes True), initialised as a
-        copy of the "nac" head; no-op when it has one."""
-        if not self.config.visible_head:
-            self.config = replace(self.config, visible_head=True)
-            self.visible_heatmap = nn.Conv2d(self.heatmap.in_channels, 1, 1)
-            self.visible_heatmap.load_state_dict(self.heatmap.state_dict())
-
-    def heatmap_head(self, label_style: str = "nac") -> nn.Conv2d:
-        """The 1x1 heatmap head of ``label_style`` (one of ``LABEL_STYLES``); ValueError when the network lacks it."""
-        if label_style == "nac":
-            return self.heatmap
-        if label_style == "visible" and self.config.visible_head:
-            return self.visible_heatmap
-        raise ValueError(f"label_style: {label_style!r} is not one of this network's styles {self.label_styles()}")
-
-    def label_styles(self) -> tuple[str, ...]:
-        """The label styles this network reports in."""
-        return LABEL_STYLES if self.config.visible_head else LABEL_STYLES[:1]
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """Decoder features (N, decoder_width, H/s, W/s) that the 1x1 heads read."""
@@ -129,9 +100,7 @@ class CraterNet(nn.Module):
             top = self.smooth[i](self.lat[i](feats[i]) + up)
         return top
 
-    def forward(self, x: torch.Tensor, label_style: str = "nac") -> torch.Tensor:
-        """Heatmap logit of ``label_style``'s head, log-diameter and centre offset at the output stride (see the
-        class docstring)."""
-        head = self.heatmap_head(label_style)
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Heatmap logit, log-diameter and centre offset at the output stride (see the class docstring)."""
         top = self.features(x)
-        return torch.cat([head(top), self.regression(top)], dim=1)
+        return torch.cat([self.heatmap(top), self.regression(top)], dim=1)
