@@ -6,7 +6,7 @@ box-averaged into the patch, crisper than a crater that is 8-12 px in its own im
 spreads. Level 0 of the pyramid sees only the latter, and the trained network read them ~10 % small on the real
 NAC tiles (median detected / labelled diameter 0.89-0.91 at 8-12 px, training and validation tiles alike; a
 longer fine-tune does not change it, since the training distribution is what it fits). This stage refits only the
-log-diameter row of the 1x1 regression head on patches at scale 1 (real and synthetic, as in training), everything
+log-diameter row of the 1x1 regression head on patches at scale 1 (real NAC patches only since round 14), everything
 else frozen: the heatmap is untouched, the diameters move (and with them the confidences, through the size term of
 the calibration that training refits afterwards).
 """
@@ -25,13 +25,15 @@ from catalog.detect.cnn.sources import Source
 @dataclass(frozen=True)
 class NativeSizeConfig:
     """steps: AdamW steps (600; 0 = skip the stage). lr: peak learning rate of their one-cycle schedule (1e-3).
-    nac_fraction: share of real NAC patches, the rest synthetic (0.5, the mixed-training share: each source keeps
-    its own diameter convention, labelled box widths on NAC and rendered crests on sim). batch: patches per step
-    (16)."""
+    nac_fraction: share of real NAC patches, the rest synthetic (1.0: the NAC labels' convention, box widths). Round
+    12 chose 0.5, so that the synthetic craters kept their rendered-crest sizes, because the NAC-style network also
+    served the synthetic sites then; since round 14 they have a network of their own (``train_visible_style``).
+    NAC validation tiles, fused, under the three protocols: 0.795 / 0.730 / 0.743 at 0.5, 0.794 / 0.754 / 0.743 at
+    1.0 (8-12 px recall with detections under 8 px dropped 0.615 -> 0.698). batch: patches per step (16)."""
 
     steps: int = 600
     lr: float = 1e-3
-    nac_fraction: float = 0.5
+    nac_fraction: float = 1.0
     batch: int = 16
 
 
