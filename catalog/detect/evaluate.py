@@ -312,7 +312,8 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(section, dict) and "by_diameter_px" in section:
             print(_format_section(name, section))
             for key, other in section.get("truth_sets", {}).items():
-                print(_format_section(f"{name} [{key} truth]", {**other, "method": section["method"], "label_style": section.get("label_style")}))
+                print(_format_section(f"{name} [{key} truth]", {**other, "method": section["method"],
+                                                                 "label_style": section.get("label_style")}))
             for key, other in section.get("protocols", {}).items():
                 print(f"   {name} scored {key}: P {other['precision']:.3f}  R {other['recall']:.3f}  "
                       f"F1 {other['f1']:.3f}  (detections {other['n_det']}, matched {other['n_tp']})")

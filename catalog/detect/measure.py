@@ -102,8 +102,9 @@ class MeasureConfig:
     no_shadow_bound: how a missing dark run bounds a DTM depth (None = not used; see :class:`ShadowBoundConfig`).
     site_statistics_min_confidence: the site statistics that DTM depths rest on (the DTM's PSF estimate and the
         centre of the d/D prior) come from the craters detected with at least this confidence (0.7; None = from
-        every crater, also when too few craters pass the cut to estimate them); every crater is still measured. Low-confidence detections are mostly small, faint craters
-        whose profiles pull the PSF estimate and the prior's d/D down (the detection set's composition then moves
+        every crater, also when too few craters pass the cut to estimate them); every crater is still measured.
+        Low-confidence detections are mostly small, faint craters whose profiles pull the PSF estimate and the
+        prior's d/D down (the detection set's composition then moves
         every depth): sim tuning sites 10-15, median DTM depth error 13.5 -> 13.4 % (CNN style "nac") and
         14.4 -> 13.7 % (style "visible") against every crater; 0.5 gave 13.5 / 14.1 %.
     """

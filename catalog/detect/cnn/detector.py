@@ -137,12 +137,18 @@ def _pad_to(image: np.ndarray, multiple: int) -> np.ndarray:
 
 def load_bundle(weights: str | Path) -> tuple[dict, dict]:
     """State dict and ``config.json`` of a weights file; FileNotFoundError says how to make them."""
-    weights = Path(weights)
+    bundle = _read_config(Path(weights))
+    return _load_state(Path(weights)), bundle
+
+
+def _read_config(weights: Path) -> dict:
+    """The ``config.json`` beside a weights file; FileNotFoundError (naming the weights first) says how to make
+    them."""
     config_path = weights.with_name("config.json")
-    state = _load_state(weights)
-    if not config_path.is_file():
-        raise FileNotFoundError(f"{config_path}: crater CNN weights not found; run `make train` to create them")
-    return state, json.loads(config_path.read_text(encoding="utf-8"))
+    for path in (weights, config_path):
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: crater CNN weights not found; run `make train` to create them")
+    return json.loads(config_path.read_text(encoding="utf-8"))
 
 
 def _load_state(weights: Path) -> dict:
@@ -191,12 +197,12 @@ class CnnDetector:
 
     def __init__(self, weights: str | Path, device: str = "cpu", threads: int | None = None,
                  config: InferenceConfig | None = None, label_style: str = LABEL_STYLES[0]) -> None:
-        state, bundle = load_bundle(weights)
+        weights = Path(weights)
+        bundle = _read_config(weights)
         if threads is not None and threads < 1:
             raise ValueError(f"threads: must be >= 1, got {threads}")
-        style = style_settings(bundle, label_style, Path(weights).with_name("config.json"))
-        if style.weights is not None:
-            state = _load_state(Path(weights).with_name(style.weights))
+        style = style_settings(bundle, label_style, weights.with_name("config.json"))
+        state = _load_state(weights if style.weights is None else weights.with_name(style.weights))
         cut = style.min_confidence
         self.threads = threads
         _pin_torch_threads(threads, force=True)

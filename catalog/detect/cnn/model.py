@@ -87,8 +87,8 @@ class CraterNet(nn.Module):
         with torch.no_grad():
             self.regression.bias.copy_(torch.tensor([2.5, 0.0, 0.0]))  # log(12 px)
 
-    def features(self, x: torch.Tensor) -> torch.Tensor:
-        """Decoder features (N, decoder_width, H/s, W/s) that the 1x1 heads read."""
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Heatmap logit, log-diameter and centre offset at the output stride (see the class docstring)."""
         feats = []
         for stage in (self.enc1, self.enc2, self.enc3, self.enc4):
             x = stage(x)
@@ -98,9 +98,4 @@ class CraterNet(nn.Module):
         for i in range(len(feats) - 2, -1, -1):
             up = F.interpolate(top, size=feats[i].shape[-2:], mode="nearest")
             top = self.smooth[i](self.lat[i](feats[i]) + up)
-        return top
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Heatmap logit, log-diameter and centre offset at the output stride (see the class docstring)."""
-        top = self.features(x)
         return torch.cat([self.heatmap(top), self.regression(top)], dim=1)

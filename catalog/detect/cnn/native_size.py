@@ -16,7 +16,6 @@ from dataclasses import dataclass, replace
 
 import torch
 
-from catalog.detect.cnn.head_fit import fit_parameters
 from catalog.detect.cnn.model import CraterNet
 from catalog.detect.cnn.sampler import PatchSampler, SamplerConfig
 from catalog.detect.cnn.sources import Source
@@ -58,9 +57,21 @@ def fit_native_size(net: CraterNet, sources: list[Source], config: NativeSizeCon
     head = net.regression  # the loss reaches only its log-diameter row; the offsets' rows get zero gradients
     head.weight.requires_grad_(True)
     head.bias.requires_grad_(True)
-    batch_loss = lambda: _log_diameter_l1(net, sampler.batch(config.batch, nac_fraction=config.nac_fraction))  # noqa: E731
-    fit_log = fit_parameters([head.weight, head.bias], batch_loss, config.steps, config.lr, "log_diameter_l1")
+    opt = torch.optim.AdamW([head.weight, head.bias], lr=config.lr, weight_decay=0.0)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=config.lr, total_steps=max(config.steps, 1),
+                                                pct_start=0.1)
+    history, running = [], []
+    for step in range(config.steps):
+        loss = _log_diameter_l1(net, sampler.batch(config.batch, nac_fraction=config.nac_fraction))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        running.append(loss.item())
+        if (step + 1) % 100 == 0 or step + 1 == config.steps:
+            history.append({"step": step + 1, "log_diameter_l1": sum(running) / len(running)})
+            running = []
     for p in net.parameters():
         p.requires_grad_(True)
     net.eval()
-    return fit_log
+    return {"steps_run": config.steps, "history": history}

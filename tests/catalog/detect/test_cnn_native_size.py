@@ -1,20 +1,12 @@
 """The native-scale size fit moves only the log-diameter output, towards the labels, reproducibly."""
 from __future__ import annotations
 
-import numpy as np
 import torch
+from fixtures.cnn_sources import noise_sources
 
 from catalog.detect.cnn.model import CraterNet, ModelConfig
 from catalog.detect.cnn.native_size import NativeSizeConfig, fit_native_size
 from catalog.detect.cnn.sampler import SamplerConfig
-from catalog.detect.cnn.sources import Source
-
-
-def _sources() -> list[Source]:
-    rng = np.random.default_rng(4)
-    image = rng.normal(0.5, 0.05, (160, 160)).astype(np.float32)
-    craters = np.column_stack([rng.uniform(15, 145, 16), rng.uniform(15, 145, 16), rng.uniform(8, 20, 16)])
-    return [Source(name="noise", image=image, craters=craters.astype(np.float32), kind="sim")]
 
 
 def _oversized_net() -> CraterNet:
@@ -28,7 +20,7 @@ def _oversized_net() -> CraterNet:
 
 def _fit(net: CraterNet, steps: int = 200) -> dict:
     torch.set_num_threads(1)
-    return fit_native_size(net, _sources(), NativeSizeConfig(steps=steps, lr=3e-2, batch=2),
+    return fit_native_size(net, noise_sources(4), NativeSizeConfig(steps=steps, lr=3e-2, batch=2),
                            SamplerConfig(patch_px=64), seed=3)
 
 

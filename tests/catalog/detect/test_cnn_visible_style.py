@@ -7,21 +7,14 @@ import json
 import numpy as np
 import pytest
 import torch
+from fixtures.cnn_sources import noise_sources
 
 from catalog.detect.cnn import DEFAULT_WEIGHTS, CnnDetector, InferenceConfig
 from catalog.detect.cnn.calibration import Calibration
 from catalog.detect.cnn.detector import bundle_config, load_bundle, style_weights_name
 from catalog.detect.cnn.model import CraterNet, ModelConfig
 from catalog.detect.cnn.sampler import SamplerConfig
-from catalog.detect.cnn.sources import Source
 from catalog.detect.train import TrainConfig, VisibleStyleConfig, train_visible_style
-
-
-def _sources() -> list[Source]:
-    rng = np.random.default_rng(5)
-    image = rng.normal(0.5, 0.05, (160, 160)).astype(np.float32)
-    craters = np.column_stack([rng.uniform(15, 145, 16), rng.uniform(15, 145, 16), rng.uniform(8, 20, 16)])
-    return [Source(name="noise", image=image, craters=craters.astype(np.float32), kind="sim")]
 
 
 def _net() -> CraterNet:
@@ -32,7 +25,7 @@ def _net() -> CraterNet:
 
 def _train(net: CraterNet, steps: int = 200) -> tuple[CraterNet, dict]:
     config = TrainConfig(batch=2, bfloat16=False, visible_style=VisibleStyleConfig(steps=steps, lr=3e-2))
-    return train_visible_style(net, _sources(), config, SamplerConfig(patch_px=64))
+    return train_visible_style(net, noise_sources(5), config, SamplerConfig(patch_px=64))
 
 
 def test_the_style_network_is_a_trained_copy_and_the_nac_network_is_untouched() -> None:
