@@ -27,6 +27,8 @@ CIRCLE_COLUMNS = ["image_col_px", "image_row_px", "image_diameter_px"]
 GEOMETRY_COLUMNS = CIRCLE_COLUMNS + ["sigma_xy_px", "sigma_diameter_px"]
 #: order of the names in the ``detector`` label
 LABEL_ORDER = ("cnn", "shadow", "dem")
+#: joins the names of the detectors that found a fused crater (e.g. "cnn+shadow")
+LABEL_SEPARATOR = "+"
 
 
 @dataclass(frozen=True)
@@ -159,7 +161,7 @@ def fuse(tables: dict[str, pd.DataFrame], config: FusionConfig = FusionConfig())
     fused_conf = 1.0 - np.prod(1.0 - best, axis=1)
     present = np.zeros((n_craters, len(LABEL_ORDER)), dtype=bool)
     present[crater, codes] = True
-    label_of = np.array(["+".join(n for n, on in zip(LABEL_ORDER, mask) if on)
+    label_of = np.array([LABEL_SEPARATOR.join(n for n, on in zip(LABEL_ORDER, mask) if on)
                          for mask in itertools.product((False, True), repeat=len(LABEL_ORDER))], dtype=object)
     labels = label_of[present @ (1 << np.arange(len(LABEL_ORDER))[::-1])]
     extra_out = {c: _first_finite(all_det[c].to_numpy(float)[order], crater[order], n_craters) for c in extra}

@@ -4,7 +4,8 @@ DTM depths are model-based where the DTM's resolution limits them (:mod:`catalog
 profile blurred by the DTM's point-spread function, fitted by least squares) and plain rim-to-floor readings where
 the crater is well resolved, or where the model fit fails (the fallback; ``Depths.source`` says which was used).
 Where a DTM site has enough craters, each DTM depth is then shrunk towards the site's typical depth-to-diameter
-ratio (an empirical log-normal prior, :func:`shrink_to_prior`), weighted by the reading's own sigma.
+ratio for a crater like it (an empirical log-normal prior fitted to the site's readings, optionally on per-crater
+covariates, :func:`shrink_to_prior`), weighted by the reading's own sigma.
 Shadow depths invert the dark run along the sun line for a paraboloid: a cast shadow from the sun-side crest, or,
 for short runs at moderate incidence, a lit sun-side wall too dim to tell from shadow. A crater whose sun-side rim
 shows no dark run at all is shallower than the paraboloid that would show one: an upper bound that
@@ -19,6 +20,7 @@ import logging
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.optimize import least_squares
 from scipy.stats import norm
 
 from catalog.detect.depth_fit import DepthFitConfig, fit_depths
@@ -39,16 +41,21 @@ _LENGTH_STEP_PX, _INCIDENCE_STEP_DEG = 0.05, 0.1
 class DepthPriorConfig:
     """Empirical log-normal prior on the depth-to-diameter ratio of a site's craters (DTM depths only).
 
-    The prior's centre is the median of ``ln(depth / D)`` over the site's own DTM readings with a sigma below their
-    depth (no truth involved); its spread is ``log_sigma``.
+    The prior's centre is fitted to the site's own DTM readings with a sigma below their depth (no truth
+    involved): a robust linear fit of ``ln(depth / D)`` on per-crater covariates where the caller gives them (the
+    detection pipeline gives the detection's confidence and whether the shadow detector found it: faint craters
+    are both shallower and less confidently detected), else one value for the site; its spread is ``log_sigma``.
     log_sigma: spread of ``ln(d / D)`` among craters, natural-log units (0.28: the matched craters of sim tuning
         seeds 10-15 have a robust spread of 0.29; with 0.20 / 0.28 / 0.35 the combined DTM + shadow median depth
-        error there was 0.137 / 0.129 / 0.132, on seeds 100-102 0.130 / 0.120 / 0.116).
+        error there was 0.137 / 0.129 / 0.132, on seeds 100-102 0.130 / 0.120 / 0.116, with a one-value centre).
     min_craters: readings needed to centre the prior (30); with fewer the depths are left unshrunk.
+    huber_scale: where the fit's Huber loss turns linear, in units of a reading's expected scatter
+        ``sqrt(log_sigma^2 + (sigma / depth)^2)`` (1.0; 0.5 / 2.0 changed the sim tuning figures by < 0.1 %).
     """
 
     log_sigma: float = 0.28
     min_craters: int = 30
+    huber_scale: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -162,7 +169,8 @@ def rim_to_floor_depths(height_px: np.ndarray | list[np.ndarray], circles: np.nd
 
 
 def dtm_depths(height_px: np.ndarray | list[np.ndarray], circles: np.ndarray, config: MeasureConfig = MeasureConfig(),
-               x_scale: np.ndarray | None = None, reference: np.ndarray | None = None) -> Depths:
+               x_scale: np.ndarray | None = None, reference: np.ndarray | None = None,
+               covariates: np.ndarray | None = None) -> Depths:
     """Crest-to-floor depths of craters ``circles`` (k, 3: col, row, diameter; pixels) on a DTM in pixel units,
     corrected for the DTM's resolution.
 
@@ -172,7 +180,8 @@ def dtm_depths(height_px: np.ndarray | list[np.ndarray], circles: np.ndarray, co
     ``config.depth_prior`` the readings of unresolved craters are then shrunk towards the site's typical d/D
     (:func:`shrink_to_prior`; on the native-resolution eval DEMs, where every crater is resolved, shrinking the
     resolved readings too raised the median error from 0.042 to 0.043). ``reference``: (k,) bool, the craters the
-    site statistics (PSF estimate, prior centre) come from (None = all).
+    site statistics (PSF estimate, prior centre) come from (None = all); ``covariates``: (k, p), what the prior's
+    centre depends on (:func:`prior_log_ratio`; None = one centre for the site).
     """
     circles = np.asarray(circles, float).reshape(-1, 3)
     if circles.shape[0] == 0:
@@ -195,42 +204,56 @@ def dtm_depths(height_px: np.ndarray | list[np.ndarray], circles: np.ndarray, co
     measured = Depths(depth_px=depth, sigma_px=sigma, source=source)
     if config.depth_prior is None:
         return measured
-    shrunk = shrink_to_prior(measured, circles[:, 2], config.depth_prior, reference)
+    shrunk = shrink_to_prior(measured, circles[:, 2], config.depth_prior, reference, covariates)
     direct = resolved & ~use_model  # resolved rim-to-floor readings are not limited by the DTM: kept as read
     return Depths(depth_px=np.where(direct, depth, shrunk.depth_px), sigma_px=np.where(direct, sigma, shrunk.sigma_px),
                   source=source)
 
 
-def prior_log_ratio(depths: Depths, diameter_px: np.ndarray, config: DepthPriorConfig = DepthPriorConfig()
-                    ) -> float | None:
-    """Centre of the empirical d/D prior: median ``ln(depth / D)`` over the readings whose sigma is below their
-    depth, or None with fewer than ``config.min_craters`` of them."""
+def prior_log_ratio(depths: Depths, diameter_px: np.ndarray, config: DepthPriorConfig = DepthPriorConfig(),
+                    covariates: np.ndarray | None = None, reference: np.ndarray | None = None) -> np.ndarray | None:
+    """Per-crater centre of the empirical d/D prior, ``ln(d / D)`` (k,), or None with fewer than
+    ``config.min_craters`` usable readings (finite, sigma below the depth).
+
+    The centre is a linear function of ``[1, covariates]`` (covariates: (k, p) or None = one value for the site)
+    fitted to the usable readings' ``ln(depth / D)`` with a Huber loss, each residual scaled by the reading's
+    expected scatter ``sqrt(t^2 + r^2)`` (``t = config.log_sigma``, ``r = sigma / depth``). ``reference``: (k,)
+    bool, the readings it is fitted to (None, or too few usable ones among them: all usable readings).
+    Covariates that do not vary over the fitted readings are left out.
+    """
     d, s, diameter = depths.depth_px, depths.sigma_px, np.asarray(diameter_px, float)
     with np.errstate(invalid="ignore"):
         usable = np.isfinite(d) & (d > 0) & (s < d) & (diameter > 0)
-    if usable.sum() < config.min_craters:
+    fitted = usable
+    if reference is not None and (usable & reference).sum() >= config.min_craters:
+        fitted = usable & np.asarray(reference, bool)
+    if fitted.sum() < config.min_craters:
         return None
-    return float(np.median(np.log(d[usable] / diameter[usable])))
+    design = np.ones((len(d), 1))
+    if covariates is not None:
+        extra = np.asarray(covariates, float).reshape(len(d), -1)
+        design = np.column_stack([design, extra[:, np.ptp(extra[fitted], axis=0) > 0]])
+    log_ratio = np.log(d[fitted] / diameter[fitted])
+    weight = 1.0 / np.hypot(config.log_sigma, s[fitted] / d[fitted])
+    start = np.zeros(design.shape[1])
+    start[0] = np.median(log_ratio)
+    fit = least_squares(lambda beta: (design[fitted] @ beta - log_ratio) * weight, start, loss="huber",
+                        f_scale=config.huber_scale)
+    return design @ fit.x
 
 
 def shrink_to_prior(depths: Depths, diameter_px: np.ndarray, config: DepthPriorConfig = DepthPriorConfig(),
-                    reference: np.ndarray | None = None) -> Depths:
+                    reference: np.ndarray | None = None, covariates: np.ndarray | None = None) -> Depths:
     """Posterior depths (pixel units) of craters of diameters ``diameter_px`` given their readings ``depths`` and a
-    log-normal prior on d/D centred by :func:`prior_log_ratio` with spread ``config.log_sigma``.
+    log-normal prior on d/D centred by :func:`prior_log_ratio` (on the ``reference`` readings, from
+    ``covariates``) with spread ``config.log_sigma``.
 
     In log space: ``ln(d / D) = (mu / t^2 + ln(d_m / D) / r^2) / (1 / t^2 + 1 / r^2)`` with ``r = sigma / d_m``
     the reading's relative sigma, ``t = config.log_sigma``; the sigma becomes ``d / sqrt(1 / t^2 + 1 / r^2)``.
-    Precise readings (resolved craters) barely move, noisy ones move most of the way to the site's typical d/D.
-    Without a prior (too few readings) the depths are returned unchanged. ``reference``: (k,) bool, the readings the
-    prior is centred on (None, or too few usable ones among them: all).
+    Precise readings (resolved craters) barely move, noisy ones move most of the way to the prior's centre.
+    Without a prior (too few readings) the depths are returned unchanged.
     """
-    mu = None
-    if reference is not None:
-        ref = np.asarray(reference, bool)
-        mu = prior_log_ratio(Depths(depths.depth_px[ref], depths.sigma_px[ref]), np.asarray(diameter_px, float)[ref],
-                             config)
-    if mu is None:
-        mu = prior_log_ratio(depths, diameter_px, config)
+    mu = prior_log_ratio(depths, diameter_px, config, covariates, reference)
     if mu is None:
         return depths
     d, diameter = depths.depth_px, np.asarray(diameter_px, float)

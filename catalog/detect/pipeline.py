@@ -20,7 +20,7 @@ from pyproj import CRS
 
 from catalog.detect.classical_dem import DemDetectorConfig, detect_dem_craters
 from catalog.detect.classical_image import ImageDetectorConfig, detect_image_craters
-from catalog.detect.fusion import FusionConfig, fuse
+from catalog.detect.fusion import LABEL_SEPARATOR, FusionConfig, fuse
 from catalog.detect.global_dem import GlobalDemConfig, detect_global_dem_craters
 from catalog.detect.grid import MIN_X_SCALE, PixelGrid
 from catalog.detect.measure import Depths, MeasureConfig, combine_depths, dtm_depths, shadow_depths
@@ -189,6 +189,16 @@ def _shadow_lengths(fused: pd.DataFrame, image: np.ndarray | None, azimuth: floa
     return length
 
 
+def depth_prior_covariates(fused: pd.DataFrame) -> np.ndarray:
+    """What the d/D prior of DTM depths depends on, per fused detection (k, 2): the logit of its confidence and
+    whether the image's shadow detector found it (1 / 0). Faint craters are both shallower and found with lower
+    confidence, and mostly by the CNN alone (sim tuning sites 10-15: median true ln(d/D) -2.74 under confidence
+    0.5, -2.24 over 0.9; -2.61 CNN-only against -2.28 with the shadow detector)."""
+    confidence = np.clip(fused["confidence"].to_numpy(float), 1e-3, 1.0 - 1e-3)
+    by_shadow = ["shadow" in str(label).split(LABEL_SEPARATOR) for label in fused["detector"]]
+    return np.column_stack([np.log(confidence / (1.0 - confidence)), np.asarray(by_shadow, float)])
+
+
 def _measure_depths(fused: pd.DataFrame, dem: np.ndarray | None, image: np.ndarray | None, grid: PixelGrid,
                     azimuth: float | None, incidence: float | None, incidence_known: bool,
                     config: DetectConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -201,7 +211,8 @@ def _measure_depths(fused: pd.DataFrame, dem: np.ndarray | None, image: np.ndarr
         circles = fused[["image_col_px", "image_row_px", "image_diameter_px"]].to_numpy(float)
         cut = config.measure.site_statistics_min_confidence
         reference = None if cut is None else fused["confidence"].to_numpy(float) >= cut
-        measured = dtm_depths(pyramid(filled, 12), circles, config.measure, x_scale=x_scale, reference=reference)
+        measured = dtm_depths(pyramid(filled, 12), circles, config.measure, x_scale=x_scale, reference=reference,
+                              covariates=depth_prior_covariates(fused))
     if incidence is not None and len(fused):
         from_shadow = shadow_depths(fused["image_diameter_px"].to_numpy(float),
                                     _shadow_lengths(fused, image, azimuth, config), incidence, incidence_known,

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pandas as pd
 import pytest
 
 from catalog.detect.depth_fit import DepthFitConfig
 from catalog.detect.measure import (DepthPriorConfig, Depths, MeasureConfig, ShadowBoundConfig, apply_upper_bound,
                                     combine_depths, dim_wall_tilt_deg, dtm_depths, prior_log_ratio, shadow_depths,
                                     shrink_to_prior)
+from catalog.detect.pipeline import depth_prior_covariates
 
 
 def _bowl(shape, col, row, diameter, depth):
@@ -90,13 +92,15 @@ def test_prior_shrinks_noisy_readings_most():
     sigma = np.r_[np.full(40, 0.5), 4.0, 0.2]  # the noisy outlier (sigma 100 %), the precise one (5 %)
     readings = Depths(depth, sigma, np.full(42, "model", object))
     config = DepthPriorConfig(log_sigma=0.28)
-    assert prior_log_ratio(readings, diameter, config) == pytest.approx(np.log(0.1))
+    centre = prior_log_ratio(readings, diameter, config)
+    assert centre.shape == (42,) and np.ptp(centre) == 0.0  # no covariates: one centre for the site
+    assert centre[0] == pytest.approx(np.log(0.1), abs=0.02)  # the robust fit barely feels the precise outlier
     out = shrink_to_prior(readings, diameter, config)
     assert 2.0 < out.depth_px[40] < 2.3 and out.sigma_px[40] < 0.3 * out.depth_px[40]
     assert 3.9 < out.depth_px[41] < 4.0
     w_prior, w_reading = 0.28 ** -2, (2.0 / 0.5) ** 2  # readings at the prior's centre stay there, sharper
-    np.testing.assert_allclose(out.depth_px[:40], 2.0)
-    np.testing.assert_allclose(out.sigma_px[:40], 2.0 / np.sqrt(w_prior + w_reading))
+    np.testing.assert_allclose(out.depth_px[:40], 2.0, rtol=0.01)
+    np.testing.assert_allclose(out.sigma_px[:40], 2.0 / np.sqrt(w_prior + w_reading), rtol=0.01)
     assert list(out.source) == list(readings.source)
     few = Depths(depth[:10], sigma[:10])
     assert prior_log_ratio(few, diameter[:10], config) is None
@@ -156,3 +160,34 @@ def test_prior_centre_comes_from_the_reference_craters_only():
     np.testing.assert_allclose(confident.depth_px[40:80], 0.8, rtol=0.05)  # precise faint readings stay theirs
     too_few = np.r_[np.ones(5, bool), np.zeros(76, bool)]  # under the prior's minimum: centred on all readings
     np.testing.assert_allclose(shrink_to_prior(readings, diameter, config, too_few).depth_px, everything.depth_px)
+
+
+def test_prior_centre_follows_the_covariates():
+    """Faint craters (covariate 0) at d/D 0.04 and confident ones (covariate 1) at 0.1: with the covariate each
+    noisy reading is pulled to its own kind's d/D; without it both go to one site value between them."""
+    rng = np.random.default_rng(3)
+    diameter = np.full(82, 20.0)
+    faint = np.r_[np.zeros(40), np.ones(40), 0.0, 1.0]
+    true_ratio = np.where(faint == 0.0, 0.04, 0.1)
+    depth = diameter * true_ratio * np.exp(rng.normal(0.0, 0.1, 82))
+    depth[80:] = diameter[80:] * 0.07  # two noisy readings halfway between the kinds
+    sigma = np.r_[np.full(80, 0.15), np.full(2, 1.0)] * depth
+    readings = Depths(depth, sigma, np.full(82, "model", object))
+    config = DepthPriorConfig(log_sigma=0.28)
+    centre = prior_log_ratio(readings, diameter, config, covariates=faint[:, None])
+    assert centre[0] == pytest.approx(np.log(0.04), abs=0.05) and centre[40] == pytest.approx(np.log(0.1), abs=0.05)
+    by_kind = shrink_to_prior(readings, diameter, config, covariates=faint[:, None])
+    one_centre = shrink_to_prior(readings, diameter, config)
+    assert one_centre.depth_px[80] == pytest.approx(one_centre.depth_px[81])
+    assert by_kind.depth_px[80] < one_centre.depth_px[80] - 0.1 and by_kind.depth_px[81] > one_centre.depth_px[81] + 0.1
+    constant = shrink_to_prior(readings, diameter, config, covariates=np.ones((82, 1)))  # nothing to fit: left out
+    np.testing.assert_allclose(constant.depth_px, one_centre.depth_px)
+
+
+def test_depth_prior_covariates_read_confidence_and_the_shadow_detector():
+    fused = pd.DataFrame({"confidence": [0.5, 0.9, 1.0], "detector": ["cnn", "cnn+shadow", "shadow+dem"]})
+    covariates = depth_prior_covariates(fused)
+    assert covariates.shape == (3, 2)
+    assert covariates[0, 0] == pytest.approx(0.0) and covariates[1, 0] == pytest.approx(np.log(9.0))
+    assert np.isfinite(covariates[2, 0])  # a confidence of 1 is clipped, not infinite
+    np.testing.assert_array_equal(covariates[:, 1], [0.0, 1.0, 1.0])
