@@ -50,7 +50,7 @@ class DepthPriorConfig:
         error there was 0.137 / 0.129 / 0.132, on seeds 100-102 0.130 / 0.120 / 0.116, with a one-value centre).
     min_craters: readings needed to centre the prior (30); with fewer the depths are left unshrunk.
     huber_scale: where the fit's Huber loss turns linear, in units of a reading's expected scatter
-        ``sqrt(log_sigma^2 + (sigma / depth)^2)`` (1.0; 0.5 / 2.0 changed the sim tuning figures by < 0.1 %).
+        ``sqrt(log_sigma^2 + (sigma / depth)^2)`` (1.0; 0.5 / 2.0 moved the sim tuning medians by <= 0.15 points).
     """
 
     log_sigma: float = 0.28
