@@ -16,7 +16,10 @@ import argparse
 import copy
 import json
 import logging
+import os
+import shutil
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
@@ -26,7 +29,6 @@ import numpy as np
 import torch
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
-from catalog.atomic import atomic_path, write_text_atomic
 from catalog.detect.cnn import validate
 from catalog.detect.cnn.calibration import Calibration, fit_calibration
 from catalog.detect.cnn.distill import TtaTeacher, distill_loss
@@ -43,6 +45,8 @@ from catalog.detect.cnn.synthetic import DEFAULT_CACHE, LABEL_RULES, SynthConfig
 log = logging.getLogger("catalog.detect.train")
 
 WEIGHTS_NAME = "crater_cnn.pt"
+#: training steps of a ``--quick`` smoke run (at 200 the network found too few validation craters to calibrate)
+QUICK_STEPS = 600
 
 
 @dataclass(frozen=True)
@@ -227,8 +231,7 @@ def calibrate(weights: Path, val_sources: list[Source], inference: InferenceConf
     return calibration, best, validate.scores(calibrated, min_confidence=best)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Command line entry point (see the module docstring)."""
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m catalog.detect.train", description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="output folder, e.g. models/crater_cnn")
     parser.add_argument("--nac-dir", type=Path, default=DEFAULT_NAC_DIR,
@@ -261,13 +264,17 @@ def main(argv: list[str] | None = None) -> int:
                         help="test-time symmetries on level 0 stored in config.json and calibrated for")
     parser.add_argument("--tta-coarse-symmetries", type=int, default=InferenceConfig.tta_coarse_symmetries,
                         help="the same on the coarser levels")
-    parser.add_argument("--quick", action="store_true", help="smoke run: 200 steps, 4 synthetic images")
+    parser.add_argument("--quick", action="store_true",
+                        help="smoke run: 600 steps (the fewest whose network can be calibrated), 4 synthetic images")
     parser.add_argument("--minutes", type=float, default=None, help="wall-time cap (breaks reproducibility)")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch CPU threads (1; `make train` passes 2, as the committed weights were trained; "
                              "another count changes the floating-point reduction order and hence the weights slightly)")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    return parser
+
+
+def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> InferenceConfig:
+    """Reject inconsistent arguments (``parser.error``); returns the inference settings they give."""
     for name in ("steps", "threads"):
         if getattr(args, name) < 1:
             parser.error(f"--{name}: must be >= 1, got {getattr(args, name)}")
@@ -282,35 +289,40 @@ def main(argv: list[str] | None = None) -> int:
     if args.visible_steps and args.sim_images == 0:
         parser.error("--visible-steps: needs synthetic images (--sim-images > 0)")
     try:
-        inference = InferenceConfig(tta_symmetries=args.tta_symmetries,
-                                    tta_coarse_symmetries=args.tta_coarse_symmetries)
+        return InferenceConfig(tta_symmetries=args.tta_symmetries, tta_coarse_symmetries=args.tta_coarse_symmetries)
     except ValueError as exc:
         parser.error(str(exc))
-    torch.set_num_threads(args.threads)
-    try:
-        names = nac_tile_names(args.nac_dir)
-        missing = sorted(set(VALIDATION_TILES) - set(names))
-        if missing:
-            raise ValueError(f"{args.nac_dir}: validation tiles missing: {missing}")
-        train_sources = load_nac_sources(args.nac_dir, [n for n in names if n not in VALIDATION_TILES])
-        val_sources = load_nac_sources(args.nac_dir, list(VALIDATION_TILES))
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+
+
+def _train_config(args: argparse.Namespace) -> TrainConfig:
+    """The stages' settings from the arguments (``--quick`` shortens every stage)."""
     visible_style = replace(VisibleStyleConfig(), steps=args.visible_steps)
     if args.quick:
         visible_style = replace(visible_style, steps=min(visible_style.steps, 50), calibration_seeds=(64, 66))
-    config = TrainConfig(steps=200 if args.quick else args.steps, seed=args.seed, bfloat16=args.bfloat16,
-                         ema_decay=args.ema_decay,
-                         distill_steps=min(args.distill_steps, 100) if args.quick else args.distill_steps,
-                         native_size=replace(NativeSizeConfig(), steps=min(args.native_size_steps, 50) if args.quick
-                                             else args.native_size_steps), visible_style=visible_style)
-    model_config, sampler_config, synth = ModelConfig(), SamplerConfig(), SynthConfig(label_rule=args.sim_labels)
-    sim_seeds = range(min(args.sim_images, 4) if args.quick else args.sim_images)
-    sim_sources = load_synthetic(sim_seeds, args.cache, synth)
+    return TrainConfig(steps=QUICK_STEPS if args.quick else args.steps, seed=args.seed, bfloat16=args.bfloat16,
+                       ema_decay=args.ema_decay,
+                       distill_steps=min(args.distill_steps, 100) if args.quick else args.distill_steps,
+                       native_size=replace(NativeSizeConfig(), steps=min(args.native_size_steps, 50) if args.quick
+                                           else args.native_size_steps), visible_style=visible_style)
+
+
+@dataclass
+class TrainedNetworks:
+    """What the training stages produced: the NAC style's network, the visible style's (or None), the model
+    configuration and the stages' logs."""
+
+    net: CraterNet
+    visible_net: CraterNet | None
+    model_config: ModelConfig
+    log: dict
+
+
+def _run_stages(args: argparse.Namespace, config: TrainConfig, train_sources: list[Source],
+                sim_sources: list[Source], sampler_config: SamplerConfig) -> TrainedNetworks:
+    """Training (or ``--init`` weights), then self-distillation, the native-scale size fit and the visible style's
+    network, each where ``config`` gives it steps."""
+    model_config = ModelConfig()
     sampler = PatchSampler(train_sources + sim_sources, model_config, sampler_config, seed=config.seed)
-    log.info("training on %d NAC tiles and %d synthetic images; validation tiles %s", len(train_sources),
-             len(sim_sources), ", ".join(VALIDATION_TILES))
     if args.init is None:
         net, train_log = train_network(sampler, model_config, config, args.minutes)
     else:
@@ -332,22 +344,39 @@ def main(argv: list[str] | None = None) -> int:
         log.info("visible label style's network: %d steps", config.visible_style.steps)
         visible_net, style_log = train_visible_style(net, sim_sources, config, sampler_config, args.minutes)
         train_log = {**train_log, "visible_style_log": style_log}
+    return TrainedNetworks(net, visible_net, model_config, train_log)
 
-    args.out.mkdir(parents=True, exist_ok=True)
-    weights, config_path = args.out / WEIGHTS_NAME, args.out / "config.json"
-    for network, path in ((net, weights), (visible_net, args.out / style_weights_name("visible"))):
+
+def save_calibrated_bundle(out: Path, trained: TrainedNetworks, inference: InferenceConfig, provenance: dict,
+                        val_sources: list[Source], config: TrainConfig, cache: Path, synth: SynthConfig) -> None:
+    """Write the networks and ``config.json`` to ``out``, calibrated on the NAC validation tiles and, for the visible
+    style, on held-out synthetic images; the validation scores go into its provenance.
+
+    The bundle is assembled in a staging folder inside ``out`` and moved into place only once every calibration
+    has succeeded, so a failed run leaves the bundle already in ``out`` intact. Raises ValueError when a network
+    finds too few craters to calibrate (an undertrained network)."""
+    out.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=".train-", dir=out))
+    try:
+        _write_bundle(staging, trained, inference, provenance, val_sources, config, cache, synth)
+        for path in sorted(staging.iterdir()):
+            os.replace(path, out / path.name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _write_bundle(folder: Path, trained: TrainedNetworks, inference: InferenceConfig, provenance: dict,
+                  val_sources: list[Source], config: TrainConfig, cache: Path, synth: SynthConfig) -> None:
+    """The networks and the calibrated ``config.json`` in ``folder`` (see :func:`save_calibrated_bundle`)."""
+    weights, config_path = folder / WEIGHTS_NAME, folder / "config.json"
+    for network, path in ((trained.net, weights), (trained.visible_net, folder / style_weights_name("visible"))):
         if network is not None:
-            with atomic_path(path) as tmp:
-                torch.save(network.state_dict(), tmp)
-    provenance = {"training": {**asdict(config), "sampler": asdict(sampler_config), "synthetic": asdict(synth),
-                               "sim_seeds": [sim_seeds.start, sim_seeds.stop], **train_log,
-                               "nac_train_tiles": [s.name for s in train_sources],
-                               "nac_validation_tiles": list(VALIDATION_TILES)}}
+            torch.save(network.state_dict(), path)
 
     def write_config(inference_: InferenceConfig, calibration_: Calibration,
                      styles: dict[str, tuple[Calibration, float]] | None = None) -> None:
-        write_text_atomic(config_path, json.dumps(bundle_config(model_config, inference_, calibration_, provenance,
-                                                                styles), indent=1))
+        config_path.write_text(json.dumps(bundle_config(trained.model_config, inference_, calibration_, provenance,
+                                                        styles), indent=1))
 
     calibration, cut, val_scores = calibrate(weights, val_sources, inference, write_config)
     provenance["validation"] = {"nac": val_scores}
@@ -355,16 +384,52 @@ def main(argv: list[str] | None = None) -> int:
     write_config(final, calibration)
     log.info("validation (NAC, D >= 8 px, confidence >= %.2f): P %.3f R %.3f F1 %.3f", cut,
              val_scores["precision"], val_scores["recall"], val_scores["f1"])
-    if visible_net is not None:
-        seeds = range(*config.visible_style.calibration_seeds)
-        held_out = load_synthetic(seeds, args.cache, synth)
-        visible = calibrate(weights, held_out, inference, lambda inf, cal: write_config(
-            final, calibration, {"visible": (cal, inf.min_confidence)}), label_style="visible")
-        provenance["validation"]["visible"] = {"sim_seeds": [seeds.start, seeds.stop], **visible[2]}
-        write_config(final, calibration, {"visible": visible[:2]})
-        log.info("validation (visible style, synthetic images %d-%d, confidence >= %.2f): P %.3f R %.3f F1 %.3f",
-                 seeds.start, seeds.stop - 1, visible[1], visible[2]["precision"], visible[2]["recall"],
-                 visible[2]["f1"])
+    if trained.visible_net is None:
+        return
+    seeds = range(*config.visible_style.calibration_seeds)
+    held_out = load_synthetic(seeds, cache, synth)
+    visible = calibrate(weights, held_out, inference, lambda inf, cal: write_config(
+        final, calibration, {"visible": (cal, inf.min_confidence)}), label_style="visible")
+    provenance["validation"]["visible"] = {"sim_seeds": [seeds.start, seeds.stop], **visible[2]}
+    write_config(final, calibration, {"visible": visible[:2]})
+    log.info("validation (visible style, synthetic images %d-%d, confidence >= %.2f): P %.3f R %.3f F1 %.3f",
+             seeds.start, seeds.stop - 1, visible[1], visible[2]["precision"], visible[2]["recall"],
+             visible[2]["f1"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line entry point (see the module docstring)."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    inference = _check_args(parser, args)
+    torch.set_num_threads(args.threads)
+    try:
+        names = nac_tile_names(args.nac_dir)
+        missing = sorted(set(VALIDATION_TILES) - set(names))
+        if missing:
+            raise ValueError(f"{args.nac_dir}: validation tiles missing: {missing}")
+        train_sources = load_nac_sources(args.nac_dir, [n for n in names if n not in VALIDATION_TILES])
+        val_sources = load_nac_sources(args.nac_dir, list(VALIDATION_TILES))
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    config = _train_config(args)
+    sampler_config, synth = SamplerConfig(), SynthConfig(label_rule=args.sim_labels)
+    sim_seeds = range(min(args.sim_images, 4) if args.quick else args.sim_images)
+    sim_sources = load_synthetic(sim_seeds, args.cache, synth)
+    log.info("training on %d NAC tiles and %d synthetic images; validation tiles %s", len(train_sources),
+             len(sim_sources), ", ".join(VALIDATION_TILES))
+    trained = _run_stages(args, config, train_sources, sim_sources, sampler_config)
+    provenance = {"training": {**asdict(config), "sampler": asdict(sampler_config), "synthetic": asdict(synth),
+                               "sim_seeds": [sim_seeds.start, sim_seeds.stop], **trained.log,
+                               "nac_train_tiles": [s.name for s in train_sources],
+                               "nac_validation_tiles": list(VALIDATION_TILES)}}
+    try:
+        save_calibrated_bundle(args.out, trained, inference, provenance, val_sources, config, args.cache, synth)
+    except ValueError as exc:
+        print(f"error: {args.out}: calibration failed, the bundle there is unchanged: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -1,15 +1,20 @@
-"""Training loop smoke test: a few seeded steps on a tiny sampler, float32 and bfloat16 autocast."""
+"""Training loop smoke test (a few seeded steps on a tiny sampler, float32 and bfloat16 autocast) and the bundle
+write's failure path."""
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from fixtures.cnn_sources import noise_sources
 
-from catalog.detect.cnn.detector import native_bfloat16
-from catalog.detect.cnn.model import ModelConfig
+from catalog.detect.cnn.detector import InferenceConfig, native_bfloat16
+from catalog.detect.cnn.model import CraterNet, ModelConfig
 from catalog.detect.cnn.sampler import PatchSampler, SamplerConfig
 from catalog.detect.cnn.sources import Source
-from catalog.detect.train import TrainConfig, train_network
+from catalog.detect.cnn.synthetic import SynthConfig
+from catalog.detect.train import TrainConfig, TrainedNetworks, save_calibrated_bundle, train_network
 
 
 def noise_sampler(seed: int) -> PatchSampler:
@@ -46,3 +51,18 @@ def test_weight_moving_average_is_seeded_and_replaces_the_last_weights() -> None
     moved = [n for n, v in averaged.items() if not torch.equal(v, last.state_dict()[n])]
     assert len(moved) == len(averaged)
     assert not runs[0].training
+
+
+def test_a_failed_calibration_leaves_the_bundle_in_place(tmp_path: Path) -> None:
+    """An untrained network finds too few craters to calibrate: one clear ValueError, the previous bundle in the
+    output folder untouched and no staging files left behind."""
+    torch.manual_seed(0)
+    net = CraterNet(ModelConfig()).eval()
+    previous = {"config.json": "previous config", "crater_cnn.pt": "previous weights"}
+    for name, text in previous.items():
+        (tmp_path / name).write_text(text)
+    trained = TrainedNetworks(net=net, visible_net=None, model_config=ModelConfig(), log={})
+    with pytest.raises(ValueError, match="calibration"):
+        save_calibrated_bundle(tmp_path, trained, InferenceConfig(flip_tta=False), {}, noise_sources(7),
+                               TrainConfig(), tmp_path / "cache", SynthConfig())
+    assert {p.name: p.read_text() for p in tmp_path.iterdir()} == previous
