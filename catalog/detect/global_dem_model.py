@@ -10,6 +10,7 @@ probability that the circle matches a catalogued crater under the project's matc
 from __future__ import annotations
 
 import functools
+import io
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -116,12 +117,15 @@ class ScorerEnsemble:
 
 
 def save_scorer(model: RimScorer | ScorerEnsemble, path: Path, info: dict) -> None:
-    """Write the state dict(s), the :class:`ScorerConfig` and ``info`` (training provenance) to ``path``."""
+    """Write the state dict(s), the :class:`ScorerConfig` and ``info`` (training provenance) to ``path``
+    (atomically; serialised in memory first, so the archive does not embed the temporary file's random name)."""
     from catalog.atomic import atomic_path
     members = model.members if isinstance(model, ScorerEnsemble) else [model]
+    buffer = io.BytesIO()
+    torch.save({"state_dicts": [m.state_dict() for m in members], "config": asdict(model.config),
+                "info": json.loads(json.dumps(info))}, buffer)
     with atomic_path(path) as tmp:
-        torch.save({"state_dicts": [m.state_dict() for m in members], "config": asdict(model.config),
-                    "info": json.loads(json.dumps(info))}, tmp)
+        tmp.write_bytes(buffer.getvalue())
 
 
 def scorer_info(path: Path) -> dict:

@@ -117,6 +117,9 @@ def test_scorer_round_trip(tmp_path):
     loaded = load_scorer(path)
     polar = np.random.default_rng(2).normal(size=(3, 32, 24)).astype(np.float32)
     np.testing.assert_allclose(loaded.score(polar, np.full(3, 12.0)), model.score(polar, np.full(3, 12.0)))
+    again = tmp_path / "again.pt"
+    save_scorer(model, again, {"note": "test"})
+    assert again.read_bytes() == path.read_bytes()  # the same model saves to the same bytes
     with pytest.raises(FileNotFoundError, match="missing.pt"):
         load_scorer(tmp_path / "missing.pt")
 
