@@ -247,8 +247,7 @@ def _fmt(value: float | None) -> str:
     return "-" if value is None else f"{value:.3f}"
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Run every evaluation section whose data is present; write the JSON report."""
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m catalog.detect.evaluate", description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="build/bench/detect.json", help="JSON report path")
     parser.add_argument("--quick", action="store_true", help="fewer scenes (a few minutes)")
@@ -265,9 +264,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--nac-overlay", default=None, metavar="PNG",
                         help="also write the first NAC validation tile with its labels found (green), found only by "
                              "a detection under 8 px (cyan) and missed (red), and the false alarms (yellow)")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    logging.getLogger("catalog.detect.classical_image").setLevel(logging.WARNING)
+    return parser
+
+
+def _run_sections(args: argparse.Namespace) -> dict:
+    """Every wanted section whose data is present (``args.sections``), as the report's entries."""
     wanted = set(args.sections.split(","))
     n_sim, n_terrain = (2, 3) if args.quick else (6, 10)
     n_sim = args.sim_sites if args.sim_sites is not None else n_sim
@@ -292,6 +293,7 @@ def main(argv: list[str] | None = None) -> int:
     if "nac" in wanted and nac_dir.is_dir():
         tiles = nac_val_tiles(REPO_ROOT)
         report["nac_tiles"] = tiles
+
         def draw_first(scene: Scene, found: pd.DataFrame) -> None:
             if args.nac_overlay and scene.name == tiles[0]:
                 write_score_overlay(scene, found, args.nac_overlay)
@@ -308,6 +310,11 @@ def main(argv: list[str] | None = None) -> int:
         report["eval_terrain_dem"] = evaluate_section(eval_terrain_scenes(n_terrain), "classical", "eval-terrain")
     if "speed" in wanted:
         report["speed"] = measure_speed(repeats=1 if args.quick else 3)
+    return report
+
+
+def _print_sections(report: dict) -> None:
+    """The scored sections' tables and the speed readings, as text."""
     for name, section in report.items():
         if isinstance(section, dict) and "by_diameter_px" in section:
             print(_format_section(name, section))
@@ -325,19 +332,32 @@ def main(argv: list[str] | None = None) -> int:
         for name, v in sp["variants"].items():
             print(f"   {name:<14} {v['wall_s_median']:.2f} s wall ({v['mpx_per_s']:.2f} Mpx/s), "
                   f"{v['cpu_s_median']:.2f} s CPU")
-    report["targets"] = []
+
+
+def _check_targets(report: dict) -> list[dict]:
+    """Each of :data:`TARGETS` with its measured value and whether it is met (None: not run); printed as a table."""
+    rows = []
     print("== targets ==")
     for section, key, op, threshold in TARGETS:
         value = target_value(report, section, key)
         met = None if value is None else (value >= threshold if op == ">=" else value <= threshold)
-        report["targets"].append({"section": section, "metric": key, "target": f"{op} {threshold}",
-                                  "value": value, "met": met})
+        rows.append({"section": section, "metric": key, "target": f"{op} {threshold}", "value": value, "met": met})
         print(f"{section:>38} {key:<32} {op} {threshold:<5} measured {_fmt(value):>7}  "
               f"{'MET' if met else ('not met' if met is not None else 'not run')}")
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run every evaluation section whose data is present; write the JSON report."""
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    logging.getLogger("catalog.detect.classical_image").setLevel(logging.WARNING)
+    report = _run_sections(args)
+    _print_sections(report)
+    report["targets"] = _check_targets(report)
     write_text_atomic(args.out, json.dumps(report, indent=2, default=float))
     print(f"wrote {args.out}")
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())
