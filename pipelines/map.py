@@ -117,21 +117,21 @@ def build_stages(config: MapConfig, cluster: LazyCluster, detector: str | Callab
     asdict = dataclasses.asdict
     return [
         Stage("site", site, inputs=real_site_files(spec), params={"site": asdict(spec)},
-              code=("pipelines.stage_site", "sim") if spec.kind == "synthetic" else ("pipelines.stage_site",)),
+              code=("pipelines.stage_site", "catalog.crs") + (("sim",) if spec.kind == "synthetic" else ())),
         Stage("orbital_detect", orbital_detect, deps=("site",), inputs=weights,
               params={"detect": asdict(config.orbital_detect), "detector": name}, code=detect_code),
         Stage("ortho", ortho, deps=("site",), params={"ortho": config.ortho, "builder": ortho_builder.__qualname__},
-              code=("pipelines.stage_ortho", ortho_builder.__module__)
+              code=tuple(dict.fromkeys(("pipelines.stage_ortho", ortho_builder.__module__)))
               + (("catalog.ortho",) if ortho_builder is build_ortho_default else ())),
         Stage("ortho_detect", ortho_detect, deps=("site", "ortho"), inputs=weights,
               params={"detect": asdict(config.ortho_detect), "detector": name, "coverage": COVERAGE_TIF},
               code=detect_code),
         Stage("merge", merge, deps=("orbital_detect", "ortho", "ortho_detect"), params={"merge": asdict(config.merge)},
-              code=("pipelines.stage_merge", "catalog.db.position_sigma")),
+              code=("pipelines.stage_merge", "catalog.db.position_sigma", "pipelines.stage_ortho")),
         Stage("depth", depth, deps=("site", "ortho", "merge"), params={"depth": asdict(config.depth)},
-              code=("pipelines.stage_depth",)),
+              code=("pipelines.stage_depth", "catalog.detect")),   # the DTM measurement is catalog.detect.measure
         Stage("catalog", catalog, deps=("site", "depth"), params={"catalog": asdict(config.catalog)},
-              code=("catalog.db", "onboard.tile_schema")),
+              code=("catalog.db", "catalog.crs", "onboard.tile_schema", "onboard.tiles")),
     ]
 
 

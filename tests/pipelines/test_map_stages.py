@@ -146,3 +146,24 @@ def test_merge_calibrates_sigma_xy_per_source_role():
     model = PositionSigmaModel(orbital=ModelError(0.4, 0.0), highres=ModelError(0.0, 0.05))
     merged = merge_sources(orbital, highres, lambda x, y: np.abs(x) < 30, MergeConfig(), sigma_model=model)
     assert dict(zip(merged.source, merged.sigma_xy_m)) == pytest.approx({"nac": 0.5, "ortho": 0.5})
+
+
+def test_each_stage_hashes_the_library_code_it_runs():
+    """Editing the code a stage's body calls reruns it: the modules of those functions are in its ``code``."""
+    from catalog.db import write_catalog
+    from catalog.detect.measure import dtm_depths
+    from onboard.tiles import TileCatalog
+    from pipelines.map import build_stages
+    from pipelines.stage_config import load_map_config
+    from pipelines.stage_depth import fill_depths
+    from pipelines.stage_merge import merge_sources
+    from pipelines.stage_ortho import fully_covered
+
+    code = {stage.name: stage.code for stage in build_stages(load_map_config("demo"), cluster=None)}
+    runs = {"depth": (fill_depths, dtm_depths), "merge": (merge_sources, fully_covered),
+            "catalog": (write_catalog, TileCatalog)}   # validate_catalog reads the tiles back through onboard.tiles
+    for stage, functions in runs.items():
+        for function in functions:
+            module = function.__module__
+            assert any(module == c or module.startswith(c + ".") for c in code[stage]), (stage, module)
+    assert len(set(code["ortho"])) == len(code["ortho"])
