@@ -4,7 +4,8 @@ Lidar scans and fixed-pan stereo pairs come from the drive's log (``sim.traverse
 pointing the onboard localizer chooses the stereo mast pan frame by frame (``onboard.Localizer.look_pan``), so
 those pairs cannot be logged in advance: they are rendered on demand at the true pose and the chosen pan, and
 cached under ``sim/stereo_pan/<drive key>/<pan>/`` so that the other localizer, or a re-run of the same drive,
-reuses them (the key hashes the true poses, the seed and the camera, so a changed drive never reads stale frames).
+reuses them (the key hashes the true poses, the seed, the camera, the site's terrain and the simulator's code, so a
+changed drive, a rebuilt site or an edited renderer never reads stale frames).
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ import numpy as np
 import pandas as pd
 
 from onboard import Pose
+from pipelines.stages import read_record, source_digest
 from sim.io import write_json, write_png
 from sim.rover import StereoConfig
 
@@ -34,7 +36,7 @@ class SensorFrames:
         self.camera = StereoConfig()           # the pair the drive's simulator logs (sim.traverse.TraverseConfig)
         self.calib = json.loads((self.sim_dir / "calib.json").read_text())
         digest = hashlib.sha1(poses[["x_m", "y_m", "heading_rad"]].to_numpy().tobytes())
-        digest.update(f"{seed}|{self.camera!r}".encode())
+        digest.update(f"{seed}|{self.camera!r}|{_site_digest(self.site_dir)}|{source_digest('sim')}".encode())
         self.cache_dir = self.sim_dir / "stereo_pan" / digest.hexdigest()[:12]
         self._terrain = None
         self._sun: dict[str, float] | None = None
@@ -78,6 +80,15 @@ class SensorFrames:
         write_png(right, img_r)
         write_json(calib, frame_calib)
         self.rendered += 1
+
+
+def _site_digest(site_dir: Path) -> str:
+    """What the site's terrain is: the output digest of its build stage (``stage.json``), else ``site.json``'s
+    bytes (a site not built by the stage runner)."""
+    record = read_record(site_dir)
+    if record is not None and "digest" in record:
+        return str(record["digest"])
+    return hashlib.sha1((site_dir / "site.json").read_bytes()).hexdigest()
 
 
 def _read_gray(path: Path) -> np.ndarray:

@@ -6,6 +6,7 @@ pipeline reads the catalog that ``make map`` built.
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import replace
 
 import numpy as np
@@ -131,6 +132,13 @@ def test_catalog_pointing_renders_each_chosen_pan_once(build_root, tmp_path):
     assert frames.rendered == 0
     other = simulate_drive(site, tmp_path / "other", replace(cfg, seed=cfg.seed + 1))
     assert SensorFrames(site, tmp_path / "other", other, cfg.seed + 1).cache_dir.name != frames.cache_dir.name
+    rebuilt = tmp_path / "rebuilt_site"                    # the same drive over sites built differently
+    shutil.copytree(site, rebuilt)
+    keys = {frames.cache_dir.name}
+    for terrain in ("terrain A", "terrain B"):
+        (rebuilt / "stage.json").write_text(json.dumps({"digest": terrain}))   # the site stage's output digest
+        keys.add(SensorFrames(rebuilt, out / "sim", poses, cfg.seed).cache_dir.name)
+    assert len(keys) == 3
     with pytest.raises(ValueError, match="stereo_pointing"):
         TraverseRunConfig(stereo_pointing="sun")
     default = TraverseRunConfig()
