@@ -9,7 +9,6 @@ earlier output (its own previous one included) intact and raises :class:`StageEr
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import json
 import logging
 import os
@@ -21,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from catalog.atomic import write_text_atomic
+from catalog.source_digest import source_digest
 
 log = logging.getLogger(__name__)
 
@@ -106,22 +106,6 @@ def read_record(stage_dir: Path) -> dict[str, Any] | None:
         return json.loads((stage_dir / RECORD_NAME).read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
-
-
-def source_digest(module: str) -> str:
-    """SHA-256 over the ``.py`` sources of a module, or of every module of a package (not imported)."""
-    spec = importlib.util.find_spec(module)
-    if spec is None or spec.origin is None:
-        raise ValueError(f"code: module {module!r} not found")
-    if spec.submodule_search_locations:
-        files = sorted(p for root in spec.submodule_search_locations for p in Path(root).rglob("*.py"))
-    else:
-        files = [Path(spec.origin)]
-    digest = hashlib.sha256()
-    for path in files:
-        digest.update(path.name.encode())
-        digest.update(path.read_bytes())
-    return digest.hexdigest()
 
 
 def _input_hashes(stage: Stage) -> dict[str, str]:

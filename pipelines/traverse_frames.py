@@ -18,8 +18,9 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from catalog.source_digest import source_digest
 from onboard import Pose
-from pipelines.stages import read_record, source_digest
+from pipelines.stages import read_record
 from sim.io import write_json, write_png
 from sim.rover import StereoConfig
 

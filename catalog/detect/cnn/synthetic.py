@@ -21,10 +21,13 @@ from tqdm import tqdm
 
 from catalog.atomic import atomic_path
 from catalog.detect.cnn.sources import Source
+from catalog.source_digest import source_digest
 
 log = logging.getLogger(__name__)
 
 LABEL_RULES = ("degradation", "apparent")
+#: the code that renders and labels the synthetic images (part of the cache key)
+RENDER_CODE = ("sim", "catalog.detect.cnn.synthetic", "catalog.detect.eval_sets")
 DEFAULT_CACHE = Path(__file__).resolve().parents[3] / "build" / "cnn_data"
 
 
@@ -55,10 +58,9 @@ class SynthConfig:
             raise ValueError(f"label_rule: expected one of {LABEL_RULES}, got {self.label_rule!r}")
 
     def key(self) -> str:
-        """Short hash of the configuration, naming its cache files."""
-        fields = asdict(self)
-        if fields["label_rule"] == "degradation":     # the rule before label_rule existed: same cache names
-            del fields["label_rule"]
+        """Short hash of the configuration and of the source of :data:`RENDER_CODE`, naming the cache files (so an
+        edited renderer or labelling rule never reads stale images)."""
+        fields = {**asdict(self), "code": {module: source_digest(module) for module in RENDER_CODE}}
         return hashlib.sha1(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:10]
 
 
@@ -96,9 +98,9 @@ def load_synthetic(seeds: range | list[int], cache_dir: str | Path, config: Synt
     """Synthetic sources for ``seeds``, rendered once and cached under ``cache_dir`` (atomic .npz files)."""
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)
-    out = []
+    out, key = [], config.key()
     for seed in tqdm(list(seeds), desc="synthetic images", unit="img", leave=False):
-        path = cache_dir / f"sim_{config.key()}_{seed}.npz"
+        path = cache_dir / f"sim_{key}_{seed}.npz"
         if path.is_file():
             with np.load(path) as f:
                 out.append(Source(name=f"sim_{seed}", image=f["image"], craters=f["craters"], kind="sim",

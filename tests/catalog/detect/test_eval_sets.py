@@ -6,6 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from catalog.detect.cnn import synthetic
 from catalog.detect.cnn.detector import native_bfloat16
 from catalog.detect.cnn.synthetic import SynthConfig, positive_craters
 from catalog.detect.eval_sets import Scene, VisibleTruth, sim_truth
@@ -63,16 +64,19 @@ def test_score_overlay_colours_found_small_found_missed_and_false(tmp_path):
     assert yellow[1] > 150 and yellow[2] > 150 and yellow[0] < 150
 
 
-def test_synthetic_training_labels_follow_the_chosen_rule():
+def test_synthetic_training_labels_follow_the_chosen_rule(monkeypatch):
     """The "apparent" rule (the default) makes the evaluation's visible craters (size cut aside) the training
-    positives; the formed-degradation rule keeps the cache names it had before the rule existed."""
+    positives; the cache names differ by rule and change when the rendering code does."""
 
     craters = _craters().assign(degradation=[0.2, 0.3, 0.5, 0.4, 0.9])
     degradation = SynthConfig(label_rule="degradation")
     assert positive_craters(craters, degradation).tolist() == [True, True, True, True, False]
     assert positive_craters(craters, SynthConfig()).tolist() == [True, True, False, False, True]   # no size cut
-    assert degradation.key() == "274086784e"   # the cache files of the committed round-2 training images
-    assert SynthConfig().key() != degradation.key()
+    key = SynthConfig().key()
+    assert key != degradation.key() and SynthConfig().key() == key
+    with monkeypatch.context() as patched:     # an edited renderer names new cache files
+        patched.setattr(synthetic, "source_digest", lambda module: f"edited {module}")
+        assert SynthConfig().key() != key
     with pytest.raises(ValueError, match="label_rule"):
         SynthConfig(label_rule="visible")
 
