@@ -23,7 +23,7 @@ Expected detections of a view = sum over catalog craters of P(in view) x P(detec
 Measured in closed loop (docs/benchmarks/onboard.md, round 6): far more frames with a detection and half the
 median error on routes whose craters lie beside them, but a worse whole-traverse 3-sigma on held-out drives: a
 wrong belief turns the camera to where it predicts craters, and prior-guided fits there confirm it. So the
-traverse default is a fixed -60 / 0 / 60 deg panorama at every step, which does not depend on the belief
+traverse default is a fixed -30 / 0 / 30 deg panorama at every step, which does not depend on the belief
 (``pipelines.traverse --stereo-pointing catalog`` turns this pointing on).
 """
 from __future__ import annotations

@@ -78,10 +78,11 @@ class TraverseRunConfig:
     odometry_drift / heading_noise_deg_per_m: the simulated odometry's 1-sigma errors (fraction of the distance;
         deg per metre driven), also the localizers' motion model.
     stereo_pointing / stereo_pan_deg: how the stereo mast looks (pans in deg CCW from the rover's +x).
-        "panorama" (default) = at every step one pair at each pan of ``stereo_pan_deg`` (-60, 0, 60), all fed to
+        "panorama" (default) = at every step one pair at each pan of ``stereo_pan_deg`` (-30, 0, 30), all fed to
         the localizer before the rover moves on: three times the ground seen per step, independent of the belief
-        (docs/benchmarks/onboard.md, round 6; pans spread from -30 / 0 / 30 in round 15, so that on 10 m steps the
-        side views keep craters in sight that the forward view passes). "fixed" = one pair per step at entry k mod len of
+        (docs/benchmarks/onboard.md, round 6). On drives with long steps, spread the pans: the RSIM-like bench drive
+        (10 m steps) uses (-60, 0, 60), whose side views keep craters in sight that the forward view passes
+        (round 15; on 1 m steps the spread pans did worse). "fixed" = one pair per step at entry k mod len of
         ``stereo_pan_deg`` (``stereo_pan_deg=(0.0,)``: ahead only, the round 1-5 default). "catalog" = one pair
         per step, the localizer turning the mast towards the catalog craters it expects to detect
         (``onboard.Localizer.look_pan``; its pans are ``LocalizerConfig.pointing.pans_deg``, ``stereo_pan_deg``
@@ -109,7 +110,7 @@ class TraverseRunConfig:
     odometry_drift: float = 0.02
     heading_noise_deg_per_m: float = 0.2
     stereo_pointing: str = "panorama"
-    stereo_pan_deg: tuple[float, ...] = (-60.0, 0.0, 60.0)
+    stereo_pan_deg: tuple[float, ...] = (-30.0, 0.0, 30.0)
     converged_std_m: float = 1.0
     lidar_model: str = "hdl32"
 

@@ -42,14 +42,18 @@ OUT_JSON = Path("build/bench/onboard_traverses.json")
 # Site of each drive (built with `make map SITE=...`).
 DRIVE_SITES: dict[str, str] = {"rumker": "demo", "apollo": "demo", "rsim": "demo", "multi_tile": "loop2k"}
 _LOOP_M = 250.0    # half side of the multi-tile loop (m)
+#: stereo panorama of the drives with 10 m steps (deg)
+LONG_STEP_PANS_DEG = (-60.0, 0.0, 60.0)
 # Routes (x_m, y_m, heading_deg, map frame): the demo ones picked from its built catalog, the loop geometric.
 DRIVES: dict[str, TraverseRunConfig] = {
     "rumker": TraverseRunConfig(steps=50, step_m=1.0, turn_sigma_deg=1.0, course_deg=0.0,
                                 start=(-50.0, -120.0, 0.0), seed=3101),
     "apollo": TraverseRunConfig(steps=20, step_m=1.0, turn_sigma_deg=1.0, course_deg=0.0,
                                 start=(100.0, 120.0, 0.0), seed=3102),
+    # 10 m steps: the panorama's pans spread to -60 / 0 / 60 deg, so the side views keep craters in sight that the
+    # forward view passes within a step (docs/benchmarks/onboard.md, round 15); the 1 m-step drives keep -30 / 0 / 30
     "rsim": TraverseRunConfig(steps=32, step_m=10.0, turn_sigma_deg=5.0, course_deg=45.0,
-                              start=(-113.0, -113.0, 45.0), seed=3103),
+                              start=(-113.0, -113.0, 45.0), seed=3103, stereo_pan_deg=LONG_STEP_PANS_DEG),
     "multi_tile": TraverseRunConfig(steps=200, step_m=10.0, turn_sigma_deg=5.0, start=(-_LOOP_M, -_LOOP_M, 0.0),
                                     waypoints=((_LOOP_M, -_LOOP_M), (_LOOP_M, _LOOP_M), (-_LOOP_M, _LOOP_M),
                                                (-_LOOP_M, -_LOOP_M)),

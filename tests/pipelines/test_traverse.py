@@ -142,7 +142,7 @@ def test_catalog_pointing_renders_each_chosen_pan_once(build_root, tmp_path):
     with pytest.raises(ValueError, match="stereo_pointing"):
         TraverseRunConfig(stereo_pointing="sun")
     default = TraverseRunConfig()
-    assert default.stereo_pointing == "panorama" and default.stereo_pan_deg == (-60.0, 0.0, 60.0)
+    assert default.stereo_pointing == "panorama" and default.stereo_pan_deg == (-30.0, 0.0, 30.0)
 
 
 def test_stereo_panorama_feeds_every_pan_of_a_step_before_moving_on(build_root, tmp_path):
