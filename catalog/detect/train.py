@@ -348,7 +348,7 @@ def _run_stages(args: argparse.Namespace, config: TrainConfig, train_sources: li
 
 
 def save_calibrated_bundle(out: Path, trained: TrainedNetworks, inference: InferenceConfig, provenance: dict,
-                        val_sources: list[Source], config: TrainConfig, cache: Path, synth: SynthConfig) -> None:
+                           val_sources: list[Source], config: TrainConfig, cache: Path, synth: SynthConfig) -> None:
     """Write the networks and ``config.json`` to ``out``, calibrated on the NAC validation tiles and, for the visible
     style, on held-out synthetic images; the validation scores go into its provenance.
 
