@@ -224,9 +224,9 @@ def prior_log_ratio(depths: Depths, diameter_px: np.ndarray, config: DepthPriorC
     d, s, diameter = depths.depth_px, depths.sigma_px, np.asarray(diameter_px, float)
     with np.errstate(invalid="ignore"):
         usable = np.isfinite(d) & (d > 0) & (s < d) & (diameter > 0)
-    fitted = usable
-    if reference is not None and (usable & reference).sum() >= config.min_craters:
-        fitted = usable & np.asarray(reference, bool)
+    fitted = usable if reference is None else usable & np.asarray(reference, bool)
+    if fitted.sum() < config.min_craters:   # too few reference readings: all usable ones
+        fitted = usable
     if fitted.sum() < config.min_craters:
         return None
     design = np.ones((len(d), 1))
