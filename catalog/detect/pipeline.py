@@ -39,6 +39,33 @@ LONLAT_COLUMNS = ["lon_deg", "lat_deg"]
 
 
 @dataclass(frozen=True)
+class LowSunCut:
+    """A stricter confidence cut for images lit from near the horizon, where the image detectors report
+    shadow-cast features that the crater labels do not count.
+
+    On the real NAC tiles the fused detections' precision splits by the sun incidence (estimated from the image
+    when not given): 0.62-0.69 on the four tiles lit at 81-84 deg, 0.82-0.91 on the eight at 65-77 deg; on a
+    synthetic site at 80.6 deg the "nac" network's precision is 0.71 against 0.86 at 78 deg. The cut was chosen
+    on the ten NAC training tiles (three of them low-sun; fused F1 0.812 -> 0.818 at 0.5, 0.818 at 0.6) and
+    confirmed on the two validation tiles (0.796 -> 0.807; docs/benchmarks/detect_cnn.md, round 16).
+
+    incidence_deg: images lit at a larger incidence (degrees from the zenith) get the cut (80: the eight
+        high-sun tiles reach 76.9, the four low-sun ones start at 81.0).
+    min_confidence: the fused confidence a detection needs there (0.5).
+    label_styles: CNN label styles the cut applies to (("nac",): the "visible" network's precision does not
+        drop at low sun, and the cut costs its F1 on the synthetic site at 80.6 deg, 0.843 -> 0.837).
+    """
+
+    incidence_deg: float = 80.0
+    min_confidence: float = 0.5
+    label_styles: tuple[str, ...] = ("nac",)
+
+    def applies(self, incidence_deg: float | None, label_style: str) -> bool:
+        """Whether an image lit at ``incidence_deg`` (None: unknown), detected in ``label_style``, gets the cut."""
+        return incidence_deg is not None and incidence_deg > self.incidence_deg and label_style in self.label_styles
+
+
+@dataclass(frozen=True)
 class DetectConfig:
     """Configuration of the whole detection.
 
@@ -77,6 +104,9 @@ class DetectConfig:
     image_rim_needs_sun: refine only when the caller gives the sun azimuth (True). On the four NAC tuning
         tiles (sun estimated from the image) the fitted crests came out ~2 % smaller than the human labels
         and F1 fell from 0.775 to 0.698, so images without sun metadata keep the detectors' circles.
+    low_sun: the stricter confidence cut of images lit from near the horizon (:class:`LowSunCut`; None: none).
+        It applies where the CNN ran and the sun incidence is known: method "fused" (given, or estimated by the
+        image detector) and "cnn" with ``sun_incidence_deg``.
     """
 
     dem: DemDetectorConfig = field(default_factory=DemDetectorConfig)
@@ -98,6 +128,7 @@ class DetectConfig:
     wrap_pad_fraction: float = 0.125
     image_rim: ImageRimConfig | None = field(default_factory=ImageRimConfig)
     image_rim_needs_sun: bool = True
+    low_sun: LowSunCut | None = field(default_factory=LowSunCut)
 
 
 @functools.lru_cache(maxsize=4)
@@ -297,7 +328,12 @@ def detect_craters(image: np.ndarray | None = None, dem: np.ndarray | None = Non
     fused = fuse(tables, config.fusion)
     if len(fused) == 0:
         return _empty_output(with_lonlat)
-    fused = fused[fused["confidence"] >= config.min_confidence].reset_index(drop=True)
+    min_confidence = config.min_confidence
+    if cnn is not None and config.low_sun is not None and config.low_sun.applies(incidence, config.cnn_label_style):
+        min_confidence = max(min_confidence, config.low_sun.min_confidence)
+        LOG.info("sun incidence %.1f deg > %.0f deg: detections need confidence >= %.2f", incidence,
+                 config.low_sun.incidence_deg, min_confidence)
+    fused = fused[fused["confidence"] >= min_confidence].reset_index(drop=True)
     sun_for_rim = sun_azimuth_deg if config.image_rim_needs_sun else azimuth
     if method == "fused" and image is not None and sun_for_rim is not None and config.image_rim is not None \
             and len(fused):

@@ -56,18 +56,23 @@ class VisibleStyleConfig:
     rule that the style reports. The NAC-style network's last stage is a fine-tune on the real tiles, which makes
     it skip the faint craters the NAC labellers skip; this stage undoes that for the other convention.
 
-    steps: AdamW steps (1000; 0 = no visible style). lr: peak learning rate of their one-cycle schedule (1e-3).
+    steps: AdamW steps (3000; 0 = no visible style). lr: peak learning rate of their one-cycle schedule (1e-3).
     ema_decay: the saved weights' moving average decay per step (0 = the last step's weights).
+    extra_sim_seeds: [first, stop) of the synthetic images this stage trains on besides the main training's
+    (seeds 0 .. ``--sim-images`` - 1): (5000, 5448), 448 more renderings of the same generator whose seeds no other
+    stage or evaluation uses.
     calibration_seeds: [first, stop) of the synthetic images the style's calibration and confidence cut are
     fitted on ((64, 80): after the training images 0-63, before the CNN's own held-out images 1000-1011; the
     evaluation's sim sites are drawn by another generator).
     Round 14 (``docs/benchmarks/detect_cnn.md``): sim tuning sites F1 0.812 with round 13's second heatmap head on
-    the frozen NAC body, 0.865 with this network after 1000 steps.
+    the frozen NAC body, 0.865 with this network after 1000 steps on the 64 main images. Round 16: 0.881 after 3000
+    steps on 512 images, against 0.863 for 1000 steps on 64 and 0.873 for 2000 on 256 (all three trained in float32).
     """
 
-    steps: int = 1000
+    steps: int = 3000
     lr: float = 1e-3
     ema_decay: float = 0.0
+    extra_sim_seeds: tuple[int, int] = (5000, 5448)
     calibration_seeds: tuple[int, int] = (64, 80)
 
 
@@ -298,7 +303,8 @@ def _train_config(args: argparse.Namespace) -> TrainConfig:
     """The stages' settings from the arguments (``--quick`` shortens every stage)."""
     visible_style = replace(VisibleStyleConfig(), steps=args.visible_steps)
     if args.quick:
-        visible_style = replace(visible_style, steps=min(visible_style.steps, 50), calibration_seeds=(64, 66))
+        visible_style = replace(visible_style, steps=min(visible_style.steps, 50), calibration_seeds=(64, 66),
+                                extra_sim_seeds=(5000, 5002))
     return TrainConfig(steps=QUICK_STEPS if args.quick else args.steps, seed=args.seed, bfloat16=args.bfloat16,
                        ema_decay=args.ema_decay,
                        distill_steps=min(args.distill_steps, 100) if args.quick else args.distill_steps,
@@ -318,7 +324,7 @@ class TrainedNetworks:
 
 
 def _run_stages(args: argparse.Namespace, config: TrainConfig, train_sources: list[Source],
-                sim_sources: list[Source], sampler_config: SamplerConfig) -> TrainedNetworks:
+                sim_sources: list[Source], sampler_config: SamplerConfig, synth: SynthConfig) -> TrainedNetworks:
     """Training (or ``--init`` weights), then self-distillation, the native-scale size fit and the visible style's
     network, each where ``config`` gives it steps."""
     model_config = ModelConfig()
@@ -341,8 +347,11 @@ def _run_stages(args: argparse.Namespace, config: TrainConfig, train_sources: li
         log.info("native-scale size fit: %d steps", config.native_size.steps)
     visible_net = None
     if config.visible_style.steps:
-        log.info("visible label style's network: %d steps", config.visible_style.steps)
-        visible_net, style_log = train_visible_style(net, sim_sources, config, sampler_config, args.minutes)
+        style = config.visible_style
+        extra = load_synthetic(range(*style.extra_sim_seeds), args.cache, synth, workers=args.threads)
+        log.info("visible label style's network: %d steps on %d synthetic images", style.steps,
+                 len(sim_sources) + len(extra))
+        visible_net, style_log = train_visible_style(net, sim_sources + extra, config, sampler_config, args.minutes)
         train_log = {**train_log, "visible_style_log": style_log}
     return TrainedNetworks(net, visible_net, model_config, train_log)
 
@@ -417,10 +426,10 @@ def main(argv: list[str] | None = None) -> int:
     config = _train_config(args)
     sampler_config, synth = SamplerConfig(), SynthConfig(label_rule=args.sim_labels)
     sim_seeds = range(min(args.sim_images, 4) if args.quick else args.sim_images)
-    sim_sources = load_synthetic(sim_seeds, args.cache, synth)
+    sim_sources = load_synthetic(sim_seeds, args.cache, synth, workers=args.threads)
     log.info("training on %d NAC tiles and %d synthetic images; validation tiles %s", len(train_sources),
              len(sim_sources), ", ".join(VALIDATION_TILES))
-    trained = _run_stages(args, config, train_sources, sim_sources, sampler_config)
+    trained = _run_stages(args, config, train_sources, sim_sources, sampler_config, synth)
     provenance = {"training": {**asdict(config), "sampler": asdict(sampler_config), "synthetic": asdict(synth),
                                "sim_seeds": [sim_seeds.start, sim_seeds.stop], **trained.log,
                                "nac_train_tiles": [s.name for s in train_sources],

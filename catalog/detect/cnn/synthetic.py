@@ -9,9 +9,12 @@ and scoring count the same craters; with ``label_rule="degradation"`` (the rule 
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -94,22 +97,36 @@ def positive_craters(craters: pd.DataFrame, config: SynthConfig = SynthConfig())
     return craters["degradation"].to_numpy() < config.visible_degradation
 
 
-def load_synthetic(seeds: range | list[int], cache_dir: str | Path, config: SynthConfig = SynthConfig()) -> list[Source]:
-    """Synthetic sources for ``seeds``, rendered once and cached under ``cache_dir`` (atomic .npz files)."""
+def load_synthetic(seeds: range | list[int], cache_dir: str | Path, config: SynthConfig = SynthConfig(),
+                   workers: int = 1) -> list[Source]:
+    """Synthetic sources for ``seeds``, rendered once and cached under ``cache_dir`` (atomic .npz files); images not
+    yet cached are rendered in ``workers`` processes (each seed's image depends on its seed only)."""
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)
-    out, key = [], config.key()
-    for seed in tqdm(list(seeds), desc="synthetic images", unit="img", leave=False):
-        path = cache_dir / f"sim_{key}_{seed}.npz"
-        if path.is_file():
-            with np.load(path) as f:
-                out.append(Source(name=f"sim_{seed}", image=f["image"], craters=f["craters"], kind="sim",
-                                  ignored=f["ignored"]))
-            continue
-        source = render_sample(seed, config)
-        with atomic_path(path) as tmp:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, image=source.image, craters=source.craters, ignored=source.ignored)
-        out.append(source)
-    log.info("%d synthetic images (%s)", len(out), cache_dir)
+    key = config.key()
+    paths = {seed: cache_dir / f"sim_{key}_{seed}.npz" for seed in seeds}
+    missing = [seed for seed, path in paths.items() if not path.is_file()]
+    render = functools.partial(_render_to_cache, config=config, paths=paths)
+    if len(missing) > 1 and workers > 1:  # spawned, not forked: the parent may hold torch's thread pools
+        with ProcessPoolExecutor(min(workers, len(missing)), mp_context=multiprocessing.get_context("spawn")) as pool:
+            for _ in tqdm(pool.map(render, missing), total=len(missing), desc="synthetic images", unit="img",
+                          leave=False):
+                pass
+    else:
+        for seed in tqdm(missing, desc="synthetic images", unit="img", leave=False):
+            render(seed)
+    out = []
+    for seed, path in paths.items():
+        with np.load(path) as f:
+            out.append(Source(name=f"sim_{seed}", image=f["image"], craters=f["craters"], kind="sim",
+                              ignored=f["ignored"]))
+    log.info("%d synthetic images (%s; %d rendered)", len(out), cache_dir, len(missing))
     return out
+
+
+def _render_to_cache(seed: int, config: SynthConfig, paths: dict[int, Path]) -> None:
+    """Render ``seed`` and write it atomically to its cache file."""
+    source = render_sample(seed, config)
+    with atomic_path(paths[seed]) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, image=source.image, craters=source.craters, ignored=source.ignored)
