@@ -50,7 +50,9 @@ class LowSunCut:
     confirmed on the two validation tiles (0.796 -> 0.807; docs/benchmarks/detect_cnn.md, round 16).
 
     incidence_deg: images lit at a larger incidence (degrees from the zenith) get the cut (80: the eight
-        high-sun tiles reach 76.9, the four low-sun ones start at 81.0).
+        high-sun tiles reach 76.9, the four low-sun ones start at 81.0). Without sun metadata the incidence is the
+        image detector's estimate, which reads it from the image's contrast under a typical-slope prior
+        (``shading.estimate_sun_incidence``, +-10 deg): the NAC figures above are on that scale.
     min_confidence: the fused confidence a detection needs there (0.5).
     label_styles: CNN label styles the cut applies to (("nac",): the "visible" network's precision does not
         drop at low sun, and the cut costs its F1 on the synthetic site at 80.6 deg, 0.843 -> 0.837).
