@@ -28,7 +28,7 @@ test-all: $(STAMP)      ## every test, slow ones included
 	$(PY) -m pytest -q -n 2 --dist loadfile
 
 ## Ground side.
-train: $(STAMP)         ## retrain the crater CNN into models/ (2-core CPU: ~32 min with native bfloat16, ~48-60 min in float32)
+train: $(STAMP)         ## retrain the crater CNN into models/ (2-core CPU: ~32 min with native bfloat16, 40-44 min in float32 on a Zen 3)
 	$(PY) -m catalog.detect.train --out models/crater_cnn --threads $(TRAIN_THREADS)
 
 train-lola: $(STAMP)    ## retrain the LOLA global-DEM rim scorer on 0-90 E vs Head 2010 (CPU, ~10 min)
