@@ -106,15 +106,16 @@ def load_synthetic(seeds: range | list[int], cache_dir: str | Path, config: Synt
     key = config.key()
     paths = {seed: cache_dir / f"sim_{key}_{seed}.npz" for seed in seeds}
     missing = [seed for seed, path in paths.items() if not path.is_file()]
-    render = functools.partial(_render_to_cache, config=config, paths=paths)
+    render = functools.partial(_render_to_cache, config=config)
+    targets = [paths[seed] for seed in missing]
     if len(missing) > 1 and workers > 1:  # spawned, not forked: the parent may hold torch's thread pools
         with ProcessPoolExecutor(min(workers, len(missing)), mp_context=multiprocessing.get_context("spawn")) as pool:
-            for _ in tqdm(pool.map(render, missing), total=len(missing), desc="synthetic images", unit="img",
-                          leave=False):
+            for _ in tqdm(pool.map(render, missing, targets), total=len(missing), desc="synthetic images",
+                          unit="img", leave=False):
                 pass
     else:
-        for seed in tqdm(missing, desc="synthetic images", unit="img", leave=False):
-            render(seed)
+        for seed, path in tqdm(list(zip(missing, targets)), desc="synthetic images", unit="img", leave=False):
+            render(seed, path)
     out = []
     for seed, path in paths.items():
         with np.load(path) as f:
@@ -124,9 +125,9 @@ def load_synthetic(seeds: range | list[int], cache_dir: str | Path, config: Synt
     return out
 
 
-def _render_to_cache(seed: int, config: SynthConfig, paths: dict[int, Path]) -> None:
-    """Render ``seed`` and write it atomically to its cache file."""
+def _render_to_cache(seed: int, path: Path, config: SynthConfig) -> None:
+    """Render ``seed`` and write it atomically to its cache file ``path``."""
     source = render_sample(seed, config)
-    with atomic_path(paths[seed]) as tmp:
+    with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
             np.savez(fh, image=source.image, craters=source.craters, ignored=source.ignored)
